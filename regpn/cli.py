@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
@@ -55,18 +56,35 @@ def train_cmd(
     time_budget: Optional[float] = typer.Option(None, help="wall-clock training budget in seconds"),
     resume: bool = typer.Option(False, help="continue from OUT/last.pt"),
     max_train: Optional[int] = typer.Option(None, help="use only the first N training objects"),
+    points: int = typer.Option(512, help="points per training cloud (drawn from the pool when there is one)"),
     init: Optional[Path] = typer.Option(None, help="start from this checkpoint's weights (fine-tune)"),
     model_kwargs: str = typer.Option("{}", help="JSON dict of model constructor arguments"),
+    extra_data: list[Path] = typer.Option([], help="more data set folders whose train splits are added"),
+    augment: bool = typer.Option(False, help="scan-like corruptions drawn from the pools (regpn.augment)"),
+    augment_json: str = typer.Option("{}", help="JSON dict of AugmentConfig fields (implies --augment)"),
 ):
     """Train a model; checkpoint every epoch, keep the best, plot curves."""
     from .train import TrainConfig, train
 
     cfg = TrainConfig(model=model, data=str(data), out=str(out), epochs=epochs, batch=batch, lr=lr,
                       weight_decay=weight_decay, seed=seed, threads=threads, time_budget=time_budget,
-                      resume=resume, max_train=max_train, model_kwargs=json.loads(model_kwargs),
-                      init=str(init) if init else None)
+                      resume=resume, max_train=max_train, points=points, model_kwargs=json.loads(model_kwargs),
+                      init=str(init) if init else None, extra_data=[str(p) for p in extra_data],
+                      augment=_augment_dict(augment, augment_json))
     summary = train(cfg)
     console.print(json.dumps({k: v for k, v in summary.items() if k != "final"}, indent=1))
+
+
+def _augment_dict(flag: bool, text: str) -> dict | None:
+    from .augment import AugmentConfig
+
+    given = json.loads(text)
+    if not flag and not given:
+        return None
+    try:
+        return asdict(AugmentConfig(**given))
+    except TypeError as e:
+        raise typer.BadParameter(f"--augment-json: {e}") from None
 
 
 @app.command("evaluate")
@@ -184,11 +202,16 @@ def plot_prediction(points, params, path: Path) -> None:
 
 
 def main() -> None:
+    from .train import TrainingInterrupted
+
     try:
         app()
     except (FileNotFoundError, ValueError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         sys.exit(2)
+    except TrainingInterrupted as exc:  # says where the resumable checkpoint is
+        console.print(f"interrupted: {exc}")
+        sys.exit(130)
 
 
 if __name__ == "__main__":  # pragma: no cover

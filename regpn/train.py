@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .augment import AugmentConfig, augment_batch
 from .models import build_model
 
 
@@ -41,6 +42,8 @@ class TrainConfig:
     max_train: int | None = None       # use only the first N training objects (tests, quick probes)
     init: str | None = None            # start from this checkpoint's weights (fine-tuning; new optimizer)
     model_kwargs: dict = field(default_factory=dict)
+    extra_data: list[str] = field(default_factory=list)  # more data set folders whose train splits are added
+    augment: dict | None = None        # regpn.augment.AugmentConfig fields; None = clean pool draws only
 
 
 def load_split(data_dir: str | Path, split: str, limit: int | None = None) -> dict[str, torch.Tensor]:
@@ -67,6 +70,62 @@ def batch_points(data: dict[str, torch.Tensor], idx: torch.Tensor, n_points: int
     return data["points"][idx, :n_points].float()
 
 
+class TrainingInterrupted(RuntimeError):
+    """Training stopped by SIGINT after finishing its current step; ``checkpoint`` resumes it exactly
+    (``--resume``: same weights, optimizer, epoch order and random draws as an uninterrupted run)."""
+
+    def __init__(self, checkpoint: Path, epoch: int, step: int):
+        super().__init__(f"training interrupted in epoch {epoch} after step {step}; "
+                         f"state saved to {checkpoint}, continue with --resume")
+        self.checkpoint, self.epoch, self.step = checkpoint, epoch, step
+
+
+class _InterruptFlag:
+    """While active, SIGINT sets ``requested`` instead of raising mid-step (main thread, single process);
+    a second SIGINT raises at once."""
+
+    def __init__(self, enabled: bool = True):
+        import threading
+
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.requested = False
+        self._old = None
+
+    def __enter__(self):
+        import signal
+
+        if self.enabled:
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.enabled and self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def _pool_of(data: dict[str, torch.Tensor], idx: torch.Tensor) -> torch.Tensor:
+    """All surface points of the batch's objects (the pool holds the fixed points too). Shapes: idx (B,) -> (B, P, 3)"""
+    return data["pool"][idx].float()
+
+
+def _concat_splits(a: dict, b: dict, where: str, preset: str) -> dict:
+    meta = json.loads((Path(where) / "meta.json").read_text())
+    if meta["config"]["preset"] != preset:
+        raise ValueError(f"extra data {where} is preset {meta['config']['preset']!r}, not {preset!r}")
+    keys = set(a) & set(b)
+    if "pool" in a and "pool" in b and a["pool"].shape[1] != b["pool"].shape[1]:
+        keys.discard("pool")
+    return {k: torch.cat([a[k], b[k]]) for k in keys}
+
+
 def _dist_info() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
@@ -89,8 +148,13 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
         out.mkdir(parents=True, exist_ok=True)
 
     train_data = load_split(cfg.data, "train", cfg.max_train)
-    val_data = load_split(cfg.data, "val")
     preset_name = json.loads((Path(cfg.data) / "meta.json").read_text())["config"]["preset"]
+    for extra in cfg.extra_data:
+        train_data = _concat_splits(train_data, load_split(extra, "train"), extra, preset_name)
+    val_data = load_split(cfg.data, "val")
+    augment = AugmentConfig.from_dict(cfg.augment)
+    if augment is not None and "pool" not in train_data:
+        raise ValueError("augmentation draws from each object's point pool: make the data set with --pool")
     preset = get_preset(preset_name)
 
     torch.manual_seed(cfg.seed)
@@ -112,12 +176,16 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
     start_epoch, step, train_seconds = 0, 0, 0.0
     best = math.inf
     ckpt_last = out / "last.pt"
+    partial_epoch = None  # state of an epoch cut short by an interrupt (see TrainingInterrupted)
     if cfg.resume and ckpt_last.is_file():
         ck = torch.load(ckpt_last, map_location="cpu", weights_only=False)
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         start_epoch, step, history = ck["epoch"] + 1, ck["step"], ck["history"]
-        total_steps, train_seconds, best = ck["total_steps"], ck["train_seconds"], ck["best"]
+        # total_steps follows this call's --epochs: resuming with more epochs stretches the cosine
+        # (keeping the old total would train the extra epochs at lr 0)
+        train_seconds, best = ck["train_seconds"], ck["best"]
+        partial_epoch = ck.get("partial_epoch")
     if rank == 0:
         (out / "config.json").write_text(json.dumps({**asdict(cfg), "preset": preset_name,
                                                      "model_config": model.config,
@@ -133,26 +201,45 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
         return cfg.lr * 0.5 * (1 + math.cos(math.pi * frac))
 
     stop = False
+    interrupt = _InterruptFlag(enabled=world == 1)
     prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), disable=not show_progress or rank != 0)
-    with prog:
+    with prog, interrupt:
         task = prog.add_task(f"{cfg.model}", total=total_steps, completed=step, info="")
         for epoch in range(start_epoch, cfg.epochs):
             gen = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
             perm = torch.randperm(n_train, generator=gen)
             model.train()
-            run_loss, run_n = 0.0, 0
+            run_loss, run_n, first_batch = 0.0, 0, 0
+            if partial_epoch is not None:  # continue the interrupted epoch where it stopped
+                gen.set_state(partial_epoch["generator"])
+                perm, first_batch = partial_epoch["perm"], partial_epoch["next_batch"]
+                run_loss, run_n = partial_epoch["run_loss"], partial_epoch["run_n"]
+                partial_epoch = None
             t_epoch = time.perf_counter()
-            for b in range(steps_per_epoch):
+            for b in range(first_batch, steps_per_epoch):
+                if interrupt.requested:  # finish the step in flight, save everything, then stop
+                    if rank == 0:
+                        _atomic_torch_save({
+                            "model": cfg.model, "config": model.config, "preset": preset_name,
+                            "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
+                            "epoch": epoch - 1, "step": step, "history": history, "total_steps": total_steps,
+                            "train_seconds": train_seconds, "best": best, "train_config": asdict(cfg),
+                            "partial_epoch": {"generator": gen.get_state(), "perm": perm, "next_batch": b,
+                                              "run_loss": run_loss, "run_n": run_n}}, ckpt_last)
+                    raise TrainingInterrupted(ckpt_last, epoch + 1, step)
                 t0 = time.perf_counter()
                 idx = perm[b * cfg.batch:(b + 1) * cfg.batch]
                 idx = idx[rank::world]  # this rank's shard of the global batch
-                x = batch_points(train_data, idx, cfg.points, gen)
+                if augment is not None:  # corrupted input; the geometric loss sees the clean subset
+                    x, x_geo = augment_batch(_pool_of(train_data, idx), cfg.points, augment, gen)
+                else:
+                    x = x_geo = batch_points(train_data, idx, cfg.points, gen)
                 y = train_data["params"][idx]
                 for g in opt.param_groups:
                     g["lr"] = lr_at(step)
                 outp = net(x)
-                loss, parts = model.loss(outp, y, x)
+                loss, parts = model.loss(outp, y, x_geo)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

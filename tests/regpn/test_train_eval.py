@@ -122,3 +122,61 @@ def test_time_budget_stops_training(tiny_data, tmp_path):
     assert s["train_seconds"] >= 0.3 and s["epochs_run"] < 50
     hist = json.loads((tmp_path / "b" / "history.json").read_text())
     assert hist[-1]["lr"] < cfg.lr  # cosine over the budget has decayed
+
+
+def test_augmented_training_with_extra_data(tiny_data, tmp_path):
+    base = dict(model="regpn_plus", data=str(tiny_data), epochs=1, batch=16, threads=1, points=128,
+                model_kwargs=TINY["regpn_plus"], extra_data=[str(tiny_data)], augment={"clean": 0.3})
+    s = train(TrainConfig(out=str(tmp_path / "a"), **base), show_progress=False)
+    assert s["steps"] == (2 * 60) // 16  # the extra folder's train split is added
+    assert np.isfinite(s["final"]["val_loss"])
+    train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False)
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["state_dict"]
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)  # augmentation is seeded
+    with pytest.raises(ValueError, match="pool"):
+        d = tmp_path / "nopool"
+        write_dataset(d, SynthConfig(preset="paper", points=128), n_train=20, n_test=2, seed=0, workers=1,
+                      write_ply=False, show_progress=False)
+        train(TrainConfig(**{**base, "data": str(d), "extra_data": [], "out": str(tmp_path / "c")}),
+              show_progress=False)
+
+
+def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
+    """SIGINT during `regpn train`: exit 130, a one-line message, and last.pt from which --resume
+    reaches the same weights as a run that was never interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    kw = TINY["regpn_plus"]
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-c", "from regpn.cli import main; main()", "train", "--model", "regpn_plus",
+           "--data", str(tiny_data), "--out", str(out), "--batch", "4", "--lr", "3e-3", "--seed", "3",
+           "--threads", "1", "--points", "128", "--model-kwargs", json.dumps(kw)]
+    target = 60
+    proc = subprocess.Popen([*cmd, "--epochs", str(target)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "COLUMNS": "200"})
+    t0 = time.time()
+    while not (out / "last.pt").is_file() and time.time() - t0 < 120 and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "continue with --resume" in err
+    ck = torch.load(out / "last.pt", weights_only=False)
+    done = ck["epoch"] + 1  # finished epochs; partial_epoch holds the cut one
+    assert "partial_epoch" in ck and 0 < done < target
+    r = subprocess.run([*cmd, "--epochs", str(target), "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ref = tmp_path / "ref"
+    train(TrainConfig(model="regpn_plus", data=str(tiny_data), out=str(ref), epochs=target, batch=4, lr=3e-3,
+                      seed=3, threads=1, points=128, model_kwargs=kw), show_progress=False)
+    a = torch.load(out / "last.pt", weights_only=False)
+    b = torch.load(ref / "last.pt", weights_only=False)
+    n_train = len(np.load(tiny_data / "train.npz")["params"])
+    assert a["step"] == b["step"] == target * (n_train // 4) and "partial_epoch" not in a
+    assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in b["state_dict"])
