@@ -86,18 +86,24 @@ def _combine(runs: list[dict]) -> dict:
     return out
 
 
-def measure(sizes, *, threads: int = 2, kind: str = "flange", repeat: int = 1, timeout: float = 600.0,
-            pipeline: str = "default"):
-    """Fit and reference runs (fresh subprocesses) for each scan size; returns (scene, rows)."""
+def benchmark_scan(path, n_points: int, *, kind: str = "flange"):
+    """The benchmark scan: ``make_scene(kind, 0)`` sampled with ``n_points`` area-uniform points
+    (``scan_scene(..., seed=0)``), written as PLY at ``path``; returns (scene, path)."""
     from csgfit.io import write_cloud
     from csgfit.scenes import make_scene, scan_scene
 
     scene = make_scene(kind, 0)
+    pts, nrm = scan_scene(scene, n_points=n_points, seed=0)
+    return scene, write_cloud(path, pts, nrm)
+
+
+def measure(sizes, *, threads: int = 2, kind: str = "flange", repeat: int = 1, timeout: float = 600.0,
+            pipeline: str = "default"):
+    """Fit and reference runs (fresh subprocesses) for each scan size; returns (scene, rows)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
-            pts, nrm = scan_scene(scene, n_points=n, seed=0)
-            scan = write_cloud(Path(tmp) / f"scan_{n}.ply", pts, nrm)
+            scene, scan = benchmark_scan(Path(tmp) / f"scan_{n}.ply", n, kind=kind)
             ref = _combine([run_reference(scan, threads, timeout) for _ in range(repeat)])
             fit = _combine([run_fit(scan, Path(tmp) / "out", f"fit_{n}", threads=threads, timeout=timeout,
                                     pipeline=pipeline) for _ in range(repeat)])

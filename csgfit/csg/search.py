@@ -10,6 +10,7 @@ candidates' overlap graph (Friedrich et al.): candidates that share no sample ca
 """
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,14 +56,15 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
         comps = overlap_components(inside[:, active]) if boxes is None else box_components(boxes)
     steps: list = []
     err = const
-    for comp in comps:
-        cols = active.copy()
-        cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
-        sub = inside[np.ix_(comp, np.nonzero(cols)[0])]
-        res = _search_component(sub, labels[cols], weight[cols], roles[comp], penalty, beam, max_steps,
-                                intersection)
-        steps.extend((op, int(comp[k])) for op, k in res[0])
-        err += res[1]
+    with _single_threaded_blas():
+        for comp in comps:
+            cols = active.copy()
+            cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
+            sub = inside[np.ix_(comp, np.nonzero(cols)[0])]
+            res = _search_component(sub, labels[cols], weight[cols], roles[comp], penalty, beam, max_steps,
+                                    intersection)
+            steps.extend((op, int(comp[k])) for op, k in res[0])
+            err += res[1]
     # samples of components that stay empty still count when labelled inside (already in res[1])
     return SearchResult(tuple(steps), float(err), float(err + penalty * len(steps)), len(comps))
 
@@ -106,6 +108,22 @@ def box_components(boxes: np.ndarray) -> list[np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------
+def _single_threaded_blas():
+    """BLAS on one thread (threadpoolctl, when installed) for the search's matrix-vector products.
+
+    They are memory-bound (a few dozen candidates x tens of thousands of samples): a second BLAS thread gains
+    nothing and, on a busy machine, waiting for it made each product ~40x slower (0.17 ms against 8 ms on the
+    200k-point benchmark while another job held both cores; benchmarks/profile_pipeline.py). It also makes
+    the gains' float32 bits independent of the thread count: multi-threaded OpenBLAS splits each long dot
+    product into partial sums (last-bit differences, ~1e-7 relative).
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional, as in csgfit.api: without it BLAS keeps its own thread count
+        return nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
 def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, patience=3):
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)

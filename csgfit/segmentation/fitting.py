@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from csgfit.segmentation.shapes import distances_and_alignment, orthonormal_basis
+from csgfit.segmentation.shapes import distances, orthonormal_basis
 
 __all__ = ["algebraic_fit", "least_squares_fit", "model_direction", "with_direction", "snap_direction",
            "arc_span", "cap_spread", "cap_spread_threshold"]
@@ -96,7 +96,7 @@ def least_squares_fit(kind: str, model: np.ndarray, points: np.ndarray, normals:
         return out
 
     def residual(x: np.ndarray) -> np.ndarray:
-        return distances_and_alignment(kind, unpack(x)[None], points, normals)[0][0]
+        return distances(kind, unpack(x)[None], points)[0]
 
     if kind == "sphere":
         x0 = model[:4].copy()

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["PlaneFit", "CylinderFit", "SphereFit", "ConeFit", "FreeFit", "KINDS", "WIDTH",
-           "distances_and_alignment", "flipped", "plane_from_point_normal", "cylinder_from_two", "cylinder_from_three",
-           "sphere_from_two", "cone_from_three"]
+           "distances_and_alignment", "distances", "flipped", "plane_from_point_normal", "cylinder_from_two",
+           "cylinder_from_three", "sphere_from_two", "cone_from_three"]
 
 KINDS = ("plane", "cylinder", "sphere", "cone")
 WIDTH = {"plane": 4, "cylinder": 8, "sphere": 5, "cone": 8}
@@ -95,33 +95,94 @@ def distances_and_alignment(kind: str, models: np.ndarray, points: np.ndarray, n
     Shapes:
         models (H, WIDTH[kind]), points (M, 3), normals (M, 3) -> dist (H, M), alignment (H, M)
     """
-    models = np.atleast_2d(models)
+    return _evaluate(kind, np.atleast_2d(models), points, normals)
+
+
+def distances(kind: str, models: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The ``dist`` of :func:`distances_and_alignment` alone (same arithmetic, so the same bits) without the
+    normal terms: the residual of the least-squares refits. Shapes: models (H, W), points (M, 3) -> (H, M)"""
+    return _evaluate(kind, np.atleast_2d(models), points, None)[0]
+
+
+def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.ndarray | None):
+    # The (H, M) work is done in place in a few buffers: with H hypotheses x M points per RANSAC round the
+    # temporaries, not the arithmetic, were the cost. Every expression keeps the operand order of the
+    # textbook form in the comments, so the results are bit-for-bit those of that form.
     if kind == "plane":
         n, off = models[:, :3], models[:, 3]
-        return np.abs(n @ points.T - off[:, None]), n @ normals.T
+        dist = n @ points.T  # |n . p - off|
+        dist -= off[:, None]
+        np.abs(dist, out=dist)
+        return dist, (None if normals is None else n @ normals.T)
     pp = np.einsum("ij,ij->i", points, points)[None, :]
-    np_dot = np.einsum("ij,ij->i", normals, points)[None, :]
     if kind == "sphere":
         c, r, s = models[:, :3], models[:, 3], models[:, 4]
-        vv = pp - 2.0 * (c @ points.T) + np.einsum("ij,ij->i", c, c)[:, None]
-        rho = np.sqrt(np.maximum(vv, 1e-300))
-        nv = np_dot - c @ normals.T
-        return np.abs(rho - r[:, None]), s[:, None] * nv / rho
+        rho = _squared_distance_to(c, points, pp)  # |p - c|
+        np.maximum(rho, 1e-300, out=rho)
+        np.sqrt(rho, out=rho)
+        align = None
+        if normals is not None:  # s (n . p - n . c) / rho
+            align = c @ normals.T
+            np.subtract(np.einsum("ij,ij->i", normals, points)[None, :], align, out=align)
+            align *= s[:, None]
+            align /= rho
+        rho -= r[:, None]
+        return np.abs(rho, out=rho), align
     axis = models[:, :3] if kind == "cylinder" else models[:, 3:6]
     base = models[:, 3:6] if kind == "cylinder" else models[:, :3]
     s = models[:, 7]
-    t = axis @ points.T - np.einsum("ij,ij->i", base, axis)[:, None]
-    vv = pp - 2.0 * (base @ points.T) + np.einsum("ij,ij->i", base, base)[:, None]
-    rho = np.sqrt(np.maximum(vv - t * t, 1e-300))
-    na = axis @ normals.T
-    n_radial = np_dot - base @ normals.T - t * na  # n . (v - t a)
+    t = axis @ points.T  # axial coordinate: a . p - a . b
+    t -= np.einsum("ij,ij->i", base, axis)[:, None]
+    vv = _squared_distance_to(base, points, pp)  # |p - b|^2
+    rho = t * t  # radial distance: sqrt(max(|p - b|^2 - t^2, 1e-300))
+    np.subtract(vv, rho, out=rho)
+    np.maximum(rho, 1e-300, out=rho)
+    np.sqrt(rho, out=rho)
+    na = n_radial = None
+    if normals is not None:  # n . (v - t a) = n . p - n . b - t (n . a)
+        na = axis @ normals.T
+        n_radial = base @ normals.T
+        np.subtract(np.einsum("ij,ij->i", normals, points)[None, :], n_radial, out=n_radial)
     if kind == "cylinder":
         r = models[:, 6]
-        return np.abs(rho - r[:, None]), s[:, None] * n_radial / rho
+        align = None
+        if normals is not None:  # s n_radial / rho
+            na *= t
+            n_radial -= na
+            n_radial *= s[:, None]
+            n_radial /= rho
+            align = n_radial
+        rho -= r[:, None]
+        return np.abs(rho, out=rho), align
     ca, sa = np.cos(models[:, 6])[:, None], np.sin(models[:, 6])[:, None]
-    on_sheet = t * ca + rho * sa >= 0.0
-    dist = np.where(on_sheet, np.abs(rho * ca - t * sa), np.sqrt(np.maximum(vv, 0.0)))
-    return dist, s[:, None] * (ca * n_radial / rho - sa * na)
+    align = None
+    if normals is not None:  # s (ca n_radial / rho - sa na)
+        n_radial -= t * na
+        n_radial *= ca
+        n_radial /= rho
+        na *= sa
+        n_radial -= na
+        n_radial *= s[:, None]
+        align = n_radial
+    on_sheet = t * ca  # t ca + rho sa >= 0: nearest point on the sheet, else the apex
+    on_sheet += rho * sa
+    on_sheet = on_sheet >= 0.0
+    rho *= ca  # |rho ca - t sa| on the sheet, |p - apex| off it
+    t *= sa
+    rho -= t
+    np.abs(rho, out=rho)
+    np.maximum(vv, 0.0, out=vv)
+    np.sqrt(vv, out=vv)
+    return np.where(on_sheet, rho, vv), align
+
+
+def _squared_distance_to(centres: np.ndarray, points: np.ndarray, pp: np.ndarray) -> np.ndarray:
+    """|p - c|^2 as p . p - 2 c . p + c . c, a fresh (H, M) buffer. Shapes: (H, 3), (M, 3), (1, M) -> (H, M)"""
+    out = centres @ points.T
+    out *= 2.0
+    np.subtract(pp, out, out=out)
+    out += np.einsum("ij,ij->i", centres, centres)[:, None]
+    return out
 
 
 def flipped(kind: str, model: np.ndarray) -> np.ndarray:
