@@ -29,41 +29,84 @@ CONDITIONS = {
 }
 
 
+def _seconds(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=300, help="objects per condition")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--weights", default="default")
     ap.add_argument("--iou-limit", type=int, default=50)
+    ap.add_argument("--speed-only", action="store_true", help="throughput only (prints, writes nothing)")
     args = ap.parse_args()
 
     import numpy as np
     import torch
 
     import regpn
+    import regpn.predict
     from regpn.evaluate import format_table, full_report
+    from regpn.models import build_model
     from regpn.synth import SynthConfig, generate_split
 
     torch.set_num_threads(args.threads)
     reg = regpn.load_default(args.weights)
     preset = reg.meta.get("preset", "paper")
 
-    # throughput
+    # throughput: Regressor.predict (BatchNorm folded; chunks of 32 clouds on `threads` worker threads with one
+    # intra-op thread each) against the session-1 path measured in the same run: the unfolded model, one
+    # call per batch of 256 clouds with `threads` intra-op threads.
     big = generate_split(SynthConfig(preset=preset), 1024, 999, "test", workers=2)["points"]
-    reg.predict(big[:64])
-    t = time.perf_counter(); reg.predict(big, batch_size=256); net_rate = 1024 / (time.perf_counter() - t)
-    x = torch.from_numpy(big[:256])
-    with torch.inference_mode():
-        reg.model(x)
-        t = time.perf_counter()
-        for i in range(4):
-            reg.model(torch.from_numpy(big[i * 256:(i + 1) * 256]))
-        fwd_rate = 1024 / (time.perf_counter() - t)
-    t = time.perf_counter(); reg.predict(big[:256], refine=True); ref_rate = 256 / (time.perf_counter() - t)
-    speed = {"network_clouds_per_s": net_rate, "forward_only_clouds_per_s": fwd_rate,
-             "refined_clouds_per_s": ref_rate, "batch": 256, "threads": args.threads}
-    print(f"throughput: network {net_rate:.0f} clouds/s (forward only {fwd_rate:.0f}), refined {ref_rate:.0f}")
+    ck = torch.load(regpn.predict.WEIGHTS_DIR / f"{args.weights}.pt", map_location="cpu", weights_only=False)
+    raw = build_model(ck["model"], **ck["config"])
+    raw.load_state_dict(ck["state_dict"])
+    raw.eval()
 
+    def old_path():
+        with torch.inference_mode():
+            for i in range(0, 1024, 256):
+                raw.decode(raw(torch.from_numpy(big[i:i + 256])))
+
+    def timed(fn, n_clouds, repeats=3):
+        fn()  # warm-up
+        best = min(_seconds(fn) for _ in range(repeats))
+        return n_clouds / best
+
+    old_rate = timed(old_path, 1024)
+    net_rate = timed(lambda: reg.predict(big), 1024)
+    # what limits it: the index ops (FPS + ball query, no learning) of one 32-cloud chunk vs its whole forward
+    from regpn.ops import ball_query, farthest_point_sample, index_points
+    enc = reg.model.encoder
+    xc = torch.from_numpy(big[:32])
+    xc = xc / xc.norm(dim=-1).mean(1).view(-1, 1, 1)
+
+    def index_ops():
+        c1 = index_points(xc, farthest_point_sample(xc, enc.sa1.npoint))
+        ball_query(enc.sa1.radius, enc.sa1.nsample, xc, c1)
+        c2 = index_points(c1, farthest_point_sample(c1, enc.sa2.npoint))
+        ball_query(enc.sa2.radius, enc.sa2.nsample, c1, c2)
+
+    torch.set_num_threads(1)
+    with torch.inference_mode():
+        chunk_fwd = 32 / timed(lambda: reg.model(xc), 32, 5)
+        chunk_idx = 32 / timed(index_ops, 32, 5)
+    torch.set_num_threads(args.threads)
+    ref_rate = timed(lambda: reg.predict(big[:256], refine=True), 256, 1)
+    speed = {"network_clouds_per_s": net_rate, "session1_path_clouds_per_s": old_rate,
+             "speedup_vs_session1_path": net_rate / old_rate, "refined_clouds_per_s": ref_rate,
+             "chunk": reg.chunk, "threads": args.threads,
+             "one_chunk_forward_s": chunk_fwd, "one_chunk_index_ops_s": chunk_idx,
+             "index_ops_share": chunk_idx / chunk_fwd}
+    print(f"throughput: network {net_rate:.0f} clouds/s (session-1 path {old_rate:.0f}, "
+          f"x{net_rate / old_rate:.2f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
+          f"{100 * chunk_idx / chunk_fwd:.0f} % of a chunk's forward pass")
+
+    if args.speed_only:
+        return
     rows, results = {}, {}
     for k, (name, kw) in enumerate(CONDITIONS.items()):
         data = generate_split(SynthConfig(preset=preset, **kw), args.n, 1000 + k, "test", workers=2)
@@ -77,8 +120,10 @@ def main() -> None:
                   flush=True)
     table = format_table(rows)
     md = (f"# Shipped regressor ({args.weights}): robustness, {args.n} objects per condition\n\n"
-          f"Throughput (batch 256, {args.threads} threads): network {net_rate:.0f} clouds/s "
-          f"(forward pass alone {fwd_rate:.0f}), with refinement {ref_rate:.0f} clouds/s.\n\n{table}\n")
+          f"Throughput ({args.threads} threads, chunks of {reg.chunk}): network {net_rate:.0f} clouds/s "
+          f"(session-1 path, batch 256 unfolded: {old_rate:.0f}; x{net_rate / old_rate:.2f} in the same run), "
+          f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
+          f"of a chunk's forward pass.\n\n{table}\n")
     print(md)
     (RESULTS / "regressor.md").write_text(md)
     write_result("regressor", {"config": vars(args), "speed": speed, "conditions": CONDITIONS,

@@ -13,6 +13,8 @@ from .params import get_preset
 from .refine import candidates_from_pairs, refine as refine_candidates, select_best
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+#: Points per cloud used by the refinement (the first ones; clouds come in random order).
+REFINE_POINTS = 256
 
 
 class Regressor:
@@ -23,11 +25,16 @@ class Regressor:
     raw parameters (B, 10), m and M exact integers for classifying models.
     """
 
-    def __init__(self, model: torch.nn.Module, preset: str, *, n_points: int = 512, meta: dict | None = None):
-        self.model = model.eval()
+    def __init__(self, model: torch.nn.Module, preset: str, *, n_points: int = 512, meta: dict | None = None,
+                 threads: int | None = None, chunk: int = 32):
+        from .models.layers import fold_batchnorm
+
+        self.model = fold_batchnorm(model)  # eval-mode copy, BatchNorm folded into the linear layers
         self.preset = get_preset(preset)
         self.n_points = n_points
         self.meta = meta or {}
+        self.threads = threads  # None: torch.get_num_threads() at predict time
+        self.chunk = int(chunk)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> "Regressor":
@@ -51,7 +58,6 @@ class Regressor:
                         for _ in range(B)])
         return np.take_along_axis(clouds, idx[..., None], axis=1)
 
-    @torch.no_grad()
     def predict(self, clouds, refine: bool = False, *, batch_size: int = 256, topk: int = 3,
                 refine_iters: int = 12, seed: int = 0, return_residual: bool = False):
         """Shapes: clouds (B, N, 3) or (N, 3) -> (B, 10) [or (10,)]; with return_residual also (B,) rms."""
@@ -62,21 +68,30 @@ class Regressor:
         if arr.ndim != 3 or arr.shape[-1] != 3:
             raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
         arr = self._resample(arr, seed)
-        outs, res = [], []
-        for i in range(0, len(arr), batch_size):
-            x = torch.from_numpy(np.ascontiguousarray(arr[i:i + batch_size]))
-            out = self.model(x)
-            pred = self.model.decode(out).double()
-            rms = torch.full((len(x),), float("nan"), dtype=torch.float64)
-            if refine:
-                pairs, _ = self.model.topk_symmetry(out, topk)
-                cand = candidates_from_pairs(pred, pairs)
-                params, r = refine_candidates(x, cand, self.preset, iters=refine_iters)
-                pred, rms = select_best(params.double(), r.double())
-            outs.append(pred.numpy())
-            res.append(rms.numpy())
-        pred = np.concatenate(outs)
-        rms = np.concatenate(res)
+
+        def run(x: torch.Tensor):
+            with torch.inference_mode():  # thread-local: set in each worker
+                out = self.model(x)
+                pred = self.model.decode(out).double()
+                rms = torch.full((len(x),), float("nan"), dtype=torch.float64)
+                if refine:
+                    pairs, prob = self.model.topk_symmetry(out, topk)
+                    cand = candidates_from_pairs(pred, pairs)
+                    params, r = refine_candidates(x, cand, self.preset, iters=refine_iters,
+                                                  max_points=REFINE_POINTS)
+                    pred, rms = select_best(params.double(), r.double(), log_prior=prob.clamp_min(1e-12).log(),
+                                            n_points=min(REFINE_POINTS, x.shape[1]))
+                return pred.numpy(), rms.numpy()
+
+        # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: measured on the
+        # 2-core machine 2-3x the rate of one 2-thread call on batches of 256 (the set-abstraction tensors
+        # of a small chunk stay in cache; tiny ops do not pay for intra-op threading). Every cloud's result is
+        # independent of the chunking (eval mode), and chunks are fixed by `chunk`, not by timing.
+        step = max(1, min(int(batch_size), self.chunk))
+        chunks = [torch.from_numpy(np.ascontiguousarray(arr[i:i + step])) for i in range(0, len(arr), step)]
+        results = _map_threads(run, chunks, self.threads or torch.get_num_threads())
+        pred = np.concatenate([p for p, _ in results])
+        rms = np.concatenate([r for _, r in results])
         if single:
             pred, rms = pred[0], rms[0]
         return (pred, rms) if return_residual else pred
@@ -89,6 +104,22 @@ class Regressor:
             self.predict(clouds, refine=refine)
             best = min(best, time.perf_counter() - t)
         return len(clouds) / best
+
+
+def _map_threads(fn, items: list, threads: int) -> list:
+    """``[fn(i) for i in items]`` on ``threads`` Python threads (torch releases the GIL in its ops), with
+    torch's intra-op threads set to 1 meanwhile (restored after: the setting is process-wide)."""
+    if threads <= 1 or len(items) <= 1:
+        return [fn(i) for i in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    prev = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=threads) as ex:
+            return list(ex.map(fn, items))
+    finally:
+        torch.set_num_threads(prev)
 
 
 def load_default(name: str = "default") -> Regressor:

@@ -73,9 +73,27 @@ def refine(points: torch.Tensor, init: torch.Tensor, preset: Preset, *, iters: i
     return out.to(init.dtype), torch.sqrt(cost).to(init.dtype)
 
 
-def select_best(params: torch.Tensor, rms: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Lowest-residual candidate per cloud. Shapes: (B, K, 10), (B, K) -> (B, 10), (B,)."""
-    k = torch.argmin(rms, dim=1)
+def select_best(params: torch.Tensor, rms: torch.Tensor, *, log_prior: torch.Tensor | None = None,
+                n_points: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Best candidate per cloud.
+
+    Without ``log_prior``: the lowest residual. With it: the highest posterior under Gaussian residuals
+    whose variance is profiled out, i.e. the lowest ``n_points * log(rms**2) - 2 * log_prior`` (the
+    network's class probabilities as the prior). On clean clouds the residual term dominates (right and
+    wrong (m, M) pairs differ by orders of magnitude); under noise, where a wrong pair can fit nearly as
+    well, the prior breaks near-ties: measured on 150 clouds at noise sigma 1 % of the diagonal, 9
+    candidates, the right pair among them in all: lowest residual 0.827, posterior 0.867 symmetry
+    accuracy (2 %: 0.61 -> 0.68; clean: 0.98 both).
+
+    Shapes: params (B, K, 10), rms (B, K), log_prior (B, K) -> (B, 10), (B,)
+    """
+    if log_prior is None:
+        score = rms
+    else:
+        if n_points is None:
+            raise ValueError("select_best: n_points is needed with log_prior")
+        score = n_points * torch.log(rms.double().clamp_min(1e-300) ** 2) - 2.0 * log_prior.double()
+    k = torch.argmin(score, dim=1)
     ar = torch.arange(len(k))
     return params[ar, k], rms[ar, k]
 

@@ -75,6 +75,25 @@ def test_refine_recovers_exponents_with_true_symmetry():
     assert torch.all(best[:, 4] == torch.tensor(params[:, 4]))  # the residual picks the right M
     cds = [shape_cd_iou(best[i].numpy(), params[i], with_iou=False)[0] for i in range(6)]
     assert np.median(cds) < 5e-4
+    # a confident wrong prior does not override a residual that is many times lower ...
+    wrong_prior = torch.log(torch.tensor([[0.02, 0.98]] * 6, dtype=torch.float64))
+    best2, _ = select_best(out, rms, log_prior=wrong_prior, n_points=256)
+    assert torch.equal(best2, best)
+
+
+def test_select_best_prior_breaks_near_ties():
+    params = torch.arange(3 * 2 * 10, dtype=torch.float64).view(3, 2, 10)
+    rms = torch.tensor([[0.0100, 0.0099], [0.0100, 0.0099], [0.010, 0.005]], dtype=torch.float64)
+    prior = torch.log(torch.tensor([[0.7, 0.3], [0.3, 0.7], [0.9, 0.1]], dtype=torch.float64))
+    best, r = select_best(params, rms, log_prior=prior, n_points=256)
+    # row 0 at 256 points: residual term 256 * log((0.0100 / 0.0099)^2) = 5.1 > prior term 2 * log(0.7 / 0.3) = 1.7
+    assert all(bool((best[i] == params[i, 1]).all()) for i in range(3))
+    best_lo, _ = select_best(params, rms)
+    assert all(bool((best_lo[i] == params[i, 1]).all()) for i in range(3))  # lowest residual everywhere
+    best_few, _ = select_best(params, rms, log_prior=prior, n_points=32)  # 32 points: 0.64 < 1.7, the prior wins
+    assert bool((best_few[0] == params[0, 0]).all()) and bool((best_few[2] == params[2, 1]).all())
+    with pytest.raises(ValueError, match="n_points"):
+        select_best(params, rms, log_prior=prior)
 
 
 @pytest.mark.parametrize("model", ["regpn_plus", "pointnet_mo"])
