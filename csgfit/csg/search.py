@@ -10,12 +10,13 @@ candidates' overlap graph (Friedrich et al.): candidates that share no sample ca
 """
 from __future__ import annotations
 
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
+
+from .._blas import single_threaded_blas
 
 __all__ = ["SearchResult", "search", "apply_sequence", "overlap_components", "box_components"]
 
@@ -56,7 +57,7 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
         comps = overlap_components(inside[:, active]) if boxes is None else box_components(boxes)
     steps: list = []
     err = const
-    with _single_threaded_blas():
+    with single_threaded_blas():
         for comp in comps:
             cols = active.copy()
             cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
@@ -108,22 +109,6 @@ def box_components(boxes: np.ndarray) -> list[np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------
-def _single_threaded_blas():
-    """BLAS on one thread (threadpoolctl, when installed) for the search's matrix-vector products.
-
-    They are memory-bound (a few dozen candidates x tens of thousands of samples): a second BLAS thread gains
-    nothing and, on a busy machine, waiting for it made each product ~40x slower (0.17 ms against 8 ms on the
-    200k-point benchmark while another job held both cores; benchmarks/profile_pipeline.py). It also makes
-    the gains' float32 bits independent of the thread count: multi-threaded OpenBLAS splits each long dot
-    product into partial sums (last-bit differences, ~1e-7 relative).
-    """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # optional, as in csgfit.api: without it BLAS keeps its own thread count
-        return nullcontext()
-    return threadpool_limits(1, user_api="blas")
-
-
 def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, patience=3):
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from csgfit._blas import single_threaded_blas
 from csgfit.segmentation.clustering import dbscan_clusters
 from csgfit.segmentation.config import SegmentationConfig
 from csgfit.segmentation.fitting import (algebraic_fit, arc_span, cap_spread, cap_spread_threshold,
@@ -72,7 +73,8 @@ def detect_shapes(points: np.ndarray, normals: np.ndarray, *, eps: float, cluste
     Shapes:
         points (N, 3), normals (N, 3) -> [Detection(indices (K_i,)), ...]
     """
-    return _Detector(points, normals, eps, cluster_eps, config or SegmentationConfig(), seed).run()
+    with single_threaded_blas():  # small products, many times: see csgfit._blas
+        return _Detector(points, normals, eps, cluster_eps, config or SegmentationConfig(), seed).run()
 
 
 def absorb_leftovers(points: np.ndarray, normals: np.ndarray, detections: list[Detection], *, eps: float,
