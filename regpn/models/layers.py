@@ -48,6 +48,8 @@ class SharedMLP(nn.Module):
 
     ``final_relu=False`` leaves out the last ReLU, for callers that max-pool next: ReLU is
     monotone, so relu(max(y)) == max(relu(y)) (values and gradients), on far fewer elements.
+    Callers pool with ``amax``: ``max(dim=...)`` also computes the argmax indices, measured ~35x slower
+    on a (32, 128, 16, 64) tensor pooled over dim 2 (1 thread).
 
     Shapes: (..., C_in) -> (..., channels[-1])
     """
@@ -131,7 +133,7 @@ class SetAbstraction(nn.Module):
         if b is not None:  # a folded BatchNorm's shift, added on N rows rather than S*K
             pre = pre + b
         z = index_points(pre, nbr) - (new_xyz @ w[:, :3].t()).unsqueeze(2)  # (B, S, K, C1)
-        return new_xyz, torch.relu(self.mlp.after_first(z).max(dim=2).values)
+        return new_xyz, torch.relu(self.mlp.after_first(z).amax(dim=2))
 
     def forward_reference(self, xyz: torch.Tensor, features: torch.Tensor | None = None):
         """Textbook order (group, then the whole MLP); same result as :meth:`forward`."""
@@ -139,11 +141,11 @@ class SetAbstraction(nn.Module):
             return self._forward_global(xyz, features)
         new_xyz, nbr = self._neighbourhoods(xyz)
         grouped = group(xyz, new_xyz, nbr, features)  # (B, S, K, 3 + C)
-        return new_xyz, torch.relu(self.mlp(grouped).max(dim=2).values)
+        return new_xyz, torch.relu(self.mlp(grouped).amax(dim=2))
 
     def _forward_global(self, xyz: torch.Tensor, features: torch.Tensor | None):
         grouped = xyz if features is None else torch.cat([xyz, features], dim=-1)
-        return xyz.new_zeros(xyz.shape[0], 1, 3), torch.relu(self.mlp(grouped).max(dim=1, keepdim=True).values)
+        return xyz.new_zeros(xyz.shape[0], 1, 3), torch.relu(self.mlp(grouped).amax(dim=1, keepdim=True))
 
     def _neighbourhoods(self, xyz: torch.Tensor):
         new_xyz = index_points(xyz, farthest_point_sample(xyz, self.npoint))
@@ -195,7 +197,7 @@ class PointNetEncoder(nn.Module):
         self.out_dim = self.mlp.out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.mlp(x).max(dim=1).values)
+        return torch.relu(self.mlp(x).amax(dim=1))
 
 
 class PointNet2Encoder(nn.Module):
