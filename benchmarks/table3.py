@@ -1,13 +1,15 @@
 """Table III of Reg-PointNet++, reproduced side by side with our model, on the paper's data set.
 
-    python benchmarks/table3.py [--data data/paper] [--runs runs/table3] [--budget 900] [--threads 2]
+    python benchmarks/table3.py [--data data/paper] [--runs runs/table3] [--budget 900 | --epochs E] [--threads 2]
 
 1. generates the `paper` data set (9300 train incl. a 10 % validation split carved from it / 2300 test, 512
    points, seed 0) when missing;
 2. trains pointnet_mo, pointnet_mt, regpn and regpn_plus with the same seed, batch 32, Adam lr 1e-3 (cosine)
-   and an EQUAL WALL-CLOCK TRAINING BUDGET per model (--budget seconds; the models' step costs differ by up to
-   10x, so equal epochs would starve the PointNet++ models or let the PointNets run for hours); runs that
-   already have a summary.json are reused (the same script is `runs/train_table3.sh` for the background run);
+   and an EQUAL WALL-CLOCK TRAINING BUDGET per model (--budget seconds), or with --epochs E the same number of
+   epochs each (equal epochs do not depend on the machine's load, which a wall-clock budget on a shared
+   machine does; but a PointNet step costs ~0.31 s against ~0.12 s for a half-width PointNet++ step on the
+   idle machine, and 270-325 s per pointnet_mo epoch were seen with the machine shared); runs that
+   already have a summary.json are reused (benchmarks/runs/train_table3.sh is the budget run in the background);
 3. evaluates every model (and regpn_plus with refinement) beside the mean predictor on the test split with the
    METRICS.md definitions (cd on the first --geometry-limit test objects, iou on the first --iou-limit);
 4. writes benchmarks/results/table3.json and benchmarks/results/table3.md (the paper's numbers in their own
@@ -35,6 +37,8 @@ def main() -> None:
     ap.add_argument("--data", default="data/paper")
     ap.add_argument("--runs", default="runs/table3")
     ap.add_argument("--budget", type=float, default=900.0, help="training seconds per model")
+    ap.add_argument("--epochs", type=int, default=None,
+                    help="equal EPOCHS per model instead of the wall-clock budget (load-independent, deterministic)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--geometry-limit", type=int, default=500)
     ap.add_argument("--iou-limit", type=int, default=100)
@@ -56,8 +60,9 @@ def main() -> None:
     runs = Path(args.runs)
     for m in MODELS:
         if not (runs / m / "summary.json").is_file():
-            train(TrainConfig(model=m, data=str(data), out=str(runs / m), epochs=40, batch=32, lr=1e-3, seed=0,
-                              threads=args.threads, time_budget=args.budget,
+            train(TrainConfig(model=m, data=str(data), out=str(runs / m), epochs=args.epochs or 40, batch=32,
+                              lr=1e-3, seed=0, threads=args.threads,
+                              time_budget=None if args.epochs else args.budget,
                               resume=(runs / m / "last.pt").is_file()))
 
     test, tr = load_split(data, "test"), load_split(data, "train")
@@ -88,8 +93,9 @@ def main() -> None:
                                           geometry_limit=args.geometry_limit, iou_limit=args.iou_limit), **rows}
     table = format_table(rows)
     lines = ["# Table III reproduction (paper preset, test split, 2,300 objects)", "",
-             f"Equal wall-clock training budget: {args.budget:.0f} s per model, 2 CPU threads, batch 32, Adam 1e-3 "
-             "(cosine), seed 0. cd on the first "
+             (f"Equal training: {args.epochs} epochs per model" if args.epochs else
+              f"Equal wall-clock training budget: {args.budget:.0f} s per model")
+             + f", {args.threads} CPU threads, batch 32, Adam 1e-3 (cosine), seed 0. cd on the first "
              f"{args.geometry_limit} test objects, iou on the first {args.iou_limit}; "
              "`regpn_plus + refine` is evaluated on the first "
              f"{args.geometry_limit} objects.", "", table, "",

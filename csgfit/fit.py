@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -179,6 +180,10 @@ def refine(points, start: Start, *, f_scale: float, max_nfev: int | None = None,
                             max_nfev=budget, x_scale="jac", method="trf")
         t, R, s, shape = unpack(res.x[None])
         fitted = Start(start.kind, np.array(shape[0]), np.array(R[0]), np.array(t[0]), np.array(s[0]), start.source)
+        if not all(np.all(np.isfinite(v)) for v in (t, R, s, shape)):
+            # the unbounded log scales can overflow (seen on flat clusters: the thickness axis runs to inf);
+            # keep the start as it was, so it simply loses to the others instead of failing the fit
+            fitted = start
         r = radial_residual(p, fitted)
     r = np.where(np.isfinite(r), r, 1e30)
     cost = float(np.sqrt(np.mean(np.minimum(r ** 2, (10 * f_scale) ** 2))))
@@ -348,6 +353,29 @@ def _param(params, *names):
 
 #: torch thread count for the regressor, set by ``csgfit.api.fit_primitives(threads=...)`` during a call
 TORCH_THREADS: list = [None]
+
+
+@functools.lru_cache(maxsize=4)
+def load_regressor(weights: str = "default"):
+    """The regressor a pipeline's ``fit.weights`` names: "default" (the shipped weights; None when they are
+    missing, so fitting runs on template starts alone), another shipped name (``regpn/weights/<name>.pt``)
+    or a path to a checkpoint. A named or path weights that cannot be loaded is a ConfigError."""
+    if weights in (None, "", "default"):
+        return _default_regressor()
+    import regpn
+    from regpn.predict import Regressor
+
+    from .exceptions import ConfigError
+
+    path = Path(str(weights)).expanduser()
+    try:
+        if path.suffix == ".pt" or path.parent != Path("."):
+            return Regressor.from_checkpoint(path)
+        return regpn.load_default(str(weights))
+    except FileNotFoundError as exc:
+        raise ConfigError(f"fit.weights {weights!r}: {exc}") from None
+    except Exception as exc:  # a corrupt or foreign checkpoint
+        raise ConfigError(f"fit.weights {weights!r} could not be loaded: {type(exc).__name__}: {exc}") from None
 
 
 @functools.lru_cache(maxsize=1)

@@ -225,8 +225,9 @@ _FIT_POINTS = 256
 
 
 def _fit_free(data: Segmented, params: Mapping, seed: int, *, use_regressor: bool) -> Fitted:
-    from .fit import fit_primitive
+    from .fit import fit_primitive, load_regressor
 
+    regressor = load_regressor(str(params.get("weights", "default"))) if use_regressor else None
     seg = data.segmentation
     P, Nn = seg.points, seg.normals
     kinds = _start_kinds(params.get("multi_start", ("box", "cylinder", "sphere")))
@@ -238,7 +239,7 @@ def _fit_free(data: Segmented, params: Mapping, seed: int, *, use_regressor: boo
     for i in sorted(order):
         s = seg.segments[i]
         idx = np.asarray(s.indices)
-        res = fit_primitive(P[idx], Nn[idx], kinds=kinds, regressor="auto" if use_regressor else None,
+        res = fit_primitive(P[idx], Nn[idx], kinds=kinds, regressor=regressor,
                             seed=seed, noise=data.pre.noise_sigma, max_points=_FIT_POINTS,
                             max_nfev=steps or None, exponent_max=float(params.get("exponent_max", 100.0)))
         fits.append(FreeFit(i, res, idx))

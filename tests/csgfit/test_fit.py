@@ -127,3 +127,36 @@ def test_fit_is_deterministic():
 def test_too_few_points_is_an_error():
     with pytest.raises(ValueError):
         fit_primitive(np.zeros((3, 3)), regressor=None)
+
+
+@pytest.mark.parametrize("seed", [0, 6, 7])
+def test_flat_cluster_does_not_break_the_fit(seed):
+    """A flat patch made the regressor start's thickness scale overflow to inf (ParameterError from
+    to_primitive); the start is now kept unrefined and the fit returns finite primitives."""
+    rng = np.random.default_rng(seed)
+    n = 600
+    pts = np.c_[rng.uniform(-1, 1, n) * rng.uniform(0.5, 3), rng.uniform(-1, 1, n), rng.normal(0, 1e-4, n)]
+    nrm = np.tile([0.0, 0.0, 1.0], (n, 1))
+    for kinds in (["regressor"], None):
+        res = fit_primitive(pts, nrm, kinds=kinds, seed=seed)
+        assert np.all(np.isfinite(res.primitive.scale)) and np.isfinite(res.rmse)
+
+
+def test_fit_weights_setting_is_honoured(tmp_path):
+    from csgfit.exceptions import ConfigError
+    from csgfit.fit import load_regressor
+    from regpn.predict import WEIGHTS_DIR
+
+    shipped = load_regressor("default")
+    by_path = load_regressor(str(WEIGHTS_DIR / "default.pt"))
+    assert shipped is not None and by_path is not None and by_path is not shipped
+    x = np.asarray(ss.sample_surface(TEMPLATES["rounded_box"], 512, seed=0), dtype=np.float32)
+    assert np.array_equal(shipped.predict(x), by_path.predict(x))
+    with pytest.raises(ConfigError, match="no_such_weights"):
+        load_regressor("no_such_weights")
+    with pytest.raises(ConfigError, match="missing.pt"):
+        load_regressor(str(tmp_path / "missing.pt"))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="could not be loaded"):
+        load_regressor(str(bad))
