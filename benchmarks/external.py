@@ -243,6 +243,7 @@ def main() -> None:
     ap.add_argument("--pipeline", default="default")
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / "external"), help="predicted meshes")
     ap.add_argument("--baselines-only", action="store_true", help="score the baselines only (checks the evaluator)")
+    ap.add_argument("--name", default=None, help="results file name (default external / external_baselines)")
     args = ap.parse_args()
 
     from csgfit.io import read_cloud
@@ -343,7 +344,7 @@ def main() -> None:
     print(f"\n{time.perf_counter() - t0:.0f} s in all")
 
     config = {**vars(args), "models": names, "variants": variants, "seed": 0}
-    result_name = "external_baselines" if args.baselines_only else "external"
+    result_name = args.name or ("external_baselines" if args.baselines_only else "external")
     path = write_result(result_name, {"config": config, "rows": rows, "baselines": base_rows, "summary": summary,
                                      "readme_baseline_check": readme_check})
     md = ["# External benchmark (InverseCSG public models)", "",
