@@ -33,7 +33,8 @@ fit:
   stage: regpn_refine
   weights: default          # regressor checkpoint: "default" (shipped) or a path to a .pt file
   n_points: 512             # points per cluster fed to the regressor (farthest-point resampling)
-  multi_start: [regressor, box, cylinder]   # refinement starts; the best fit wins
+  multi_start: [regressor, rounded_box, box, cylinder]   # refinement starts; the best fit wins (the
+                            # rounded box beside the regressor: benchmarks/results/cluster_starts.md)
   refine_steps: 60          # refinement iterations per start (0 = regressor output only)
   refine_method: least_squares   # least_squares (radial residual) or adam (autograd)
   exponent_max: 100.0       # bound on every exponent n: unbounded n runs off (CSG_NOTES lesson 5)
