@@ -36,13 +36,13 @@ def test_builtins_load_and_round_trip():
 def test_builtin_values():
     d, f, i = load("default"), load("fast"), load("industrial")
     assert d.fit.stage == "regpn_refine" and d.fit["refine_steps"] == 60
-    assert d.fit["multi_start"] == ("regressor", "box", "cylinder")
+    assert d.fit["multi_start"] == ("regressor", "rounded_box", "box", "cylinder")
     assert d.segmentation["shapes"][0] == "cylinder"  # cylinders before planes (CSG_NOTES lesson 3)
     assert d.segmentation["distance_frac"] == "auto"
     assert f.preprocess["target_points"] < d.preprocess["target_points"] < i.preprocess["target_points"]
     assert f.output["mesh_resolution"] == (64, 32) and d.output["mesh_resolution"] == (128, 64)
     assert i.assemble.stage == "beam_labelled" and i.assemble["beam_width"] == 6
-    assert d.to_dict()["fit"]["multi_start"] == ["regressor", "box", "cylinder"]  # JSON-able lists
+    assert d.to_dict()["fit"]["multi_start"] == ["regressor", "rounded_box", "box", "cylinder"]  # JSON-able lists
 
 
 def test_default_yaml_documents_every_key():
