@@ -41,7 +41,10 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--weights", default="default")
     ap.add_argument("--iou-limit", type=int, default=50)
-    ap.add_argument("--speed-only", action="store_true", help="throughput only (prints, writes nothing)")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="throughput only (writes benchmarks/results/regressor_speed.json)")
+    ap.add_argument("--baseline", default=None,
+                    help="another weights file (.pt) evaluated on the same clouds, e.g. the previous shipped one")
     args = ap.parse_args()
 
     import numpy as np
@@ -58,8 +61,9 @@ def main() -> None:
     preset = reg.meta.get("preset", "paper")
 
     # throughput: Regressor.predict (BatchNorm folded; chunks of 32 clouds on `threads` worker threads with one
-    # intra-op thread each) against the session-1 path measured in the same run: the unfolded model, one
-    # call per batch of 256 clouds with `threads` intra-op threads.
+    # intra-op thread each) against the unchunked path measured in the same run: the unfolded model, one
+    # call per batch of 256 clouds with `threads` intra-op threads (how session 1 predicted; it shares the
+    # current layer code, so the amax pooling and the ball-query change speed up both sides).
     big = generate_split(SynthConfig(preset=preset), 1024, 999, "test", workers=2)["points"]
     ck = torch.load(regpn.predict.WEIGHTS_DIR / f"{args.weights}.pt", map_location="cpu", weights_only=False)
     raw = build_model(ck["model"], **ck["config"])
@@ -76,8 +80,13 @@ def main() -> None:
         best = min(_seconds(fn) for _ in range(repeats))
         return n_clouds / best
 
-    old_rate = timed(old_path, 1024)
-    net_rate = timed(lambda: reg.predict(big), 1024)
+    # the two paths alternate, 7 pairs: the machine's speed drifts; medians and the median pair ratio reported
+    pairs = []
+    for _ in range(7):
+        pairs.append((timed(old_path, 1024, 1), timed(lambda: reg.predict(big), 1024, 1)))
+    old_rate = float(np.median([o for o, _ in pairs]))
+    net_rate = float(np.median([n for _, n in pairs]))
+    pair_ratio = float(np.median([n / o for o, n in pairs]))
     # what limits it: the index ops (FPS + ball query, no learning) of one 32-cloud chunk vs its whole forward
     from regpn.ops import ball_query, farthest_point_sample, index_points
     enc = reg.model.encoder
@@ -96,34 +105,42 @@ def main() -> None:
         chunk_idx = 32 / timed(index_ops, 32, 5)
     torch.set_num_threads(args.threads)
     ref_rate = timed(lambda: reg.predict(big[:256], refine=True), 256, 1)
-    speed = {"network_clouds_per_s": net_rate, "session1_path_clouds_per_s": old_rate,
-             "speedup_vs_session1_path": net_rate / old_rate, "refined_clouds_per_s": ref_rate,
+    speed = {"network_clouds_per_s": net_rate, "unchunked_path_clouds_per_s": old_rate,
+             "network_clouds_per_s_runs": [n for _, n in pairs], "unchunked_path_runs": [o for o, _ in pairs],
+             "speedup_vs_unchunked_path": pair_ratio, "refined_clouds_per_s": ref_rate,
              "chunk": reg.chunk, "threads": args.threads,
              "one_chunk_forward_s": chunk_fwd, "one_chunk_index_ops_s": chunk_idx,
              "index_ops_share": chunk_idx / chunk_fwd}
-    print(f"throughput: network {net_rate:.0f} clouds/s (session-1 path {old_rate:.0f}, "
-          f"x{net_rate / old_rate:.2f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
+    print(f"throughput: network {net_rate:.0f} clouds/s (unchunked path {old_rate:.0f}, "
+          f"x{pair_ratio:.2f}; range {min(n for _, n in pairs):.0f}-{max(n for _, n in pairs):.0f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
           f"{100 * chunk_idx / chunk_fwd:.0f} % of a chunk's forward pass")
 
     if args.speed_only:
+        write_result("regressor_speed", {"config": vars(args), "speed": speed})
         return
+    base = regpn.predict.Regressor.from_checkpoint(args.baseline) if args.baseline else None
     rows, results = {}, {}
     for k, (name, kw) in enumerate(CONDITIONS.items()):
         data = generate_split(SynthConfig(preset=preset, **kw), args.n, 1000 + k, "test", workers=2)
         pts, true = data["points"], data["params"]
-        for mode, refine in (("network", False), ("refined", True)):
-            pred = reg.predict(pts, refine=refine)
-            rep = full_report(pred, true, reg.preset, geometry_limit=args.n, iou_limit=args.iou_limit)
-            rows[f"{name} / {mode}"] = rep
-            results.setdefault(name, {})[mode] = rep
-            print(f"{name:12s} {mode:8s} symmetry {rep['symmetry_acc']:.3f} cd median {rep['cd_median']:.5f}",
-                  flush=True)
+        for tag, r in (("", reg), ("baseline ", base)):
+            if r is None:
+                continue
+            for mode, refine in (("network", False), ("refined", True)):
+                pred = r.predict(pts, refine=refine)
+                rep = full_report(pred, true, r.preset, geometry_limit=args.n, iou_limit=args.iou_limit)
+                rows[f"{tag}{name} / {mode}"] = rep
+                results.setdefault(name, {})[f"{tag}{mode}".replace(" ", "_")] = rep
+                print(f"{tag}{name:12s} {mode:8s} symmetry {rep['symmetry_acc']:.3f} "
+                      f"cd median {rep['cd_median']:.5f}", flush=True)
     table = format_table(rows)
     md = (f"# Shipped regressor ({args.weights}): robustness, {args.n} objects per condition\n\n"
           f"Throughput ({args.threads} threads, chunks of {reg.chunk}): network {net_rate:.0f} clouds/s "
-          f"(session-1 path, batch 256 unfolded: {old_rate:.0f}; x{net_rate / old_rate:.2f} in the same run), "
+          f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run), "
           f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
-          f"of a chunk's forward pass.\n\n{table}\n")
+          f"of a chunk's forward pass."
+          + (f" Rows marked `baseline` are {args.baseline} on the same clouds." if base else "")
+          + f"\n\n{table}\n")
     print(md)
     (RESULTS / "regressor.md").write_text(md)
     write_result("regressor", {"config": vars(args), "speed": speed, "conditions": CONDITIONS,

@@ -21,15 +21,23 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | 
     meta = {"model": ck["model"], "config": ck["config"], "preset": slim["preset"],
             "data": cfg.get("data"), "seed": cfg.get("seed"), "epoch": ck.get("epoch", -1) + 1,
             "steps": ck.get("step"), "train_seconds": ck.get("train_seconds"),
-            "train_config": {k: cfg.get(k) for k in ("epochs", "batch", "lr", "threads", "time_budget")},
+            "train_config": {k: cfg.get(k) for k in ("epochs", "batch", "lr", "threads", "time_budget", "extra_data",
+                                                      "augment")},
             "storage": "float16" if half else "float32", "source_checkpoint": checkpoint.name}
-    if cfg.get("init"):  # fine-tuned: count the parent run's training time too
-        parent = torch.load(cfg["init"], map_location="cpu", weights_only=False)
-        meta["init_from"] = {"checkpoint": cfg["init"], "train_seconds": parent.get("train_seconds"),
-                             "steps": parent.get("step")}
-        meta["total_train_seconds"] = (parent.get("train_seconds") or 0.0) + (meta["train_seconds"] or 0.0)
-    else:
-        meta["total_train_seconds"] = meta["train_seconds"]
+    # fine-tuned: follow the chain of --init parents and count their training time too
+    chain, total, parent_cfg, seen = [], meta["train_seconds"] or 0.0, cfg, set()
+    while parent_cfg.get("init") and parent_cfg["init"] not in seen:
+        seen.add(parent_cfg["init"])
+        path = Path(parent_cfg["init"])
+        parent = torch.load(path, map_location="cpu", weights_only=False)
+        chain.append({"checkpoint": str(path), "train_seconds": parent.get("train_seconds"),
+                      "steps": parent.get("step")})
+        total += parent.get("train_seconds") or 0.0
+        pc = path.parent / "config.json"
+        parent_cfg = json.loads(pc.read_text()) if pc.is_file() else {}
+    if chain:
+        meta["init_from"] = chain[0] if len(chain) == 1 else chain
+    meta["total_train_seconds"] = total
     if report:
         meta["evaluation"] = json.loads(Path(report).read_text())
     tmp = out.with_suffix(".pt.tmp")

@@ -16,10 +16,10 @@ from regpn.params import get_preset
 from regpn.synth import SynthConfig, generate_split
 
 N = 48
-# Measured on this set with the shipped weights: network symmetry 0.667, acc_strict 0.362 (mean predictor
-# 0.086), median cd 0.0071 (mean predictor 0.033); refined (first 24) symmetry 0.917, median cd 9.1e-5.
-SYM_NET, STRICT_MARGIN, CD_NET = 0.60, 0.24, 0.008
-SYM_REF, CD_REF = 0.87, 1.2e-4
+# Measured on this set with the shipped weights (session 2): network symmetry 0.771, acc_strict 0.401 (mean
+# predictor 0.086), median cd 0.0055 (mean predictor 0.033); refined (first 24) symmetry 0.958, median cd 9.1e-5.
+SYM_NET, STRICT_MARGIN, CD_NET = 0.70, 0.28, 0.0065
+SYM_REF, CD_REF = 0.91, 1.2e-4
 
 
 @pytest.fixture(scope="module")
