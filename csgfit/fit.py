@@ -140,10 +140,11 @@ def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto",
     for key in templates:
         starts.append(Start("supershape", TEMPLATES[key].copy(), R, c, s, f"template-{key}"))
     if "supershape" in kinds or "regressor" in kinds:
-        iso = normalize_cluster(p, isotropic=True)
-        pred = _regress(p, iso, regressor, seed)
+        # the regressor sees the cluster in the templates' frame (PCA axes, per-axis extent 1): a box or a
+        # rounded block then looks like the canonical supershape it was trained on, not a stretched one
+        pred = _regress(p, norm, regressor, seed)
         if pred is not None:
-            starts.append(Start("supershape", pred, iso.rotation, iso.centre, iso.divisor, "regressor"))
+            starts.append(Start("supershape", pred, R, c, s, "regressor"))
         elif not templates:
             starts.append(Start("supershape", TEMPLATES["rounded_box"].copy(), R, c, s, "template-rounded_box"))
     return starts
@@ -395,14 +396,20 @@ def _limit_torch_threads():
         torch.set_num_threads(int(TORCH_THREADS[0]))
 
 
-def _regress(points, iso, regressor, seed):
+def _regress(points, norm, regressor, seed):
+    """The regressor's parameters for the normalized cluster, refined in its frame (top-3 x 3 (m, M)
+    pairs, the posterior's pick; ~10 ms a cluster) when the regressor supports ``refine``."""
     model = _default_regressor() if regressor == "auto" else regressor
     if model is None:
         return None
     _limit_torch_threads()
     try:
-        cloud = resample(iso.points_local, 512, seed)[None].astype(np.float32)
-        pred = np.asarray(model.predict(cloud), dtype=np.float64).reshape(-1)[:10]
+        cloud = resample(norm.points_local, 512, seed)[None].astype(np.float32)
+        try:
+            out = model.predict(cloud, refine=True)
+        except TypeError:  # a plain predict(clouds) regressor
+            out = model.predict(cloud)
+        pred = np.asarray(out, dtype=np.float64).reshape(-1)[:10]
         pred[[0, 4]] = np.clip(np.round(pred[[0, 4]]), 1, 9)
         pred[[1, 2, 3, 5, 6, 7]] = np.clip(pred[[1, 2, 3, 5, 6, 7]], 0.5, 100.0)
         pred[8:10] = np.clip(pred[8:10], 0.5, 2.0)
