@@ -108,14 +108,16 @@ class Regressor:
 
 def _map_threads(fn, items: list, threads: int) -> list:
     """``[fn(i) for i in items]`` on ``threads`` Python threads (torch releases the GIL in its ops), with
-    torch's intra-op threads set to 1 meanwhile (restored after: the setting is process-wide)."""
-    if threads <= 1 or len(items) <= 1:
-        return [fn(i) for i in items]
+    torch's intra-op threads set to 1 meanwhile (restored after: the setting is process-wide). One intra-op
+    thread also for a single chunk, so a cloud's result never depends on the thread count (csgfit's
+    byte-identical tree.json across --threads)."""
     from concurrent.futures import ThreadPoolExecutor
 
     prev = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+        if threads <= 1 or len(items) <= 1:
+            return [fn(i) for i in items]
         with ThreadPoolExecutor(max_workers=threads) as ex:
             return list(ex.map(fn, items))
     finally:

@@ -57,3 +57,18 @@ def test_chunking_and_threads_do_not_change_predictions(clouds):
     p2, r2 = reg.predict(clouds[:6], refine=True, return_residual=True)
     assert np.array_equal(p1, p2) and np.array_equal(r1, r2) and np.all(r1 >= 0)
     assert torch.get_num_threads() == n0  # the intra-op setting is restored
+
+
+def test_single_cloud_result_does_not_depend_on_torch_threads(clouds):
+    torch.manual_seed(2)
+    model = _randomize_bn(build_model("regpn_plus", preset="paper", **TINY))
+    reg = Regressor(model, "paper", n_points=128)
+    n0 = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        a = reg.predict(clouds[:1], refine=True)
+        torch.set_num_threads(2)
+        b = reg.predict(clouds[:1], refine=True)
+    finally:
+        torch.set_num_threads(n0)
+    assert np.array_equal(a, b)
