@@ -92,7 +92,8 @@ def select_best(params: torch.Tensor, rms: torch.Tensor, *, log_prior: torch.Ten
     else:
         if n_points is None:
             raise ValueError("select_best: n_points is needed with log_prior")
-        score = n_points * torch.log(rms.double().clamp_min(1e-300) ** 2) - 2.0 * log_prior.double()
+        # n log(rms^2) as 2 n log(rms): squaring a clamped 1e-300 would underflow to log(0)
+        score = 2.0 * n_points * torch.log(rms.double().clamp_min(1e-300)) - 2.0 * log_prior.double()
     k = torch.argmin(score, dim=1)
     ar = torch.arange(len(k))
     return params[ar, k], rms[ar, k]

@@ -111,11 +111,6 @@ class _InterruptFlag:
         return False
 
 
-def _pool_of(data: dict[str, torch.Tensor], idx: torch.Tensor) -> torch.Tensor:
-    """All surface points of the batch's objects (the pool holds the fixed points too). Shapes: idx (B,) -> (B, P, 3)"""
-    return data["pool"][idx].float()
-
-
 def _concat_splits(a: dict, b: dict, where: str, preset: str) -> dict:
     meta = json.loads((Path(where) / "meta.json").read_text())
     if meta["config"]["preset"] != preset:
@@ -200,6 +195,13 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
             frac = max(frac, min(1.0, train_seconds / cfg.time_budget))
         return cfg.lr * 0.5 * (1 + math.cos(math.pi * frac))
 
+    def checkpoint(last_done_epoch: int) -> dict:
+        """What last.pt holds (``--resume`` continues after ``last_done_epoch``)."""
+        return {"model": cfg.model, "config": model.config, "preset": preset_name,
+                "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "epoch": last_done_epoch,
+                "step": step, "history": history, "total_steps": total_steps,
+                "train_seconds": train_seconds, "best": best, "train_config": asdict(cfg)}
+
     stop = False
     interrupt = _InterruptFlag(enabled=world == 1)
     prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
@@ -220,19 +222,15 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
             for b in range(first_batch, steps_per_epoch):
                 if interrupt.requested:  # finish the step in flight, save everything, then stop
                     if rank == 0:
-                        _atomic_torch_save({
-                            "model": cfg.model, "config": model.config, "preset": preset_name,
-                            "state_dict": model.state_dict(), "optimizer": opt.state_dict(),
-                            "epoch": epoch - 1, "step": step, "history": history, "total_steps": total_steps,
-                            "train_seconds": train_seconds, "best": best, "train_config": asdict(cfg),
-                            "partial_epoch": {"generator": gen.get_state(), "perm": perm, "next_batch": b,
-                                              "run_loss": run_loss, "run_n": run_n}}, ckpt_last)
+                        _atomic_torch_save({**checkpoint(epoch - 1), "partial_epoch": {
+                            "generator": gen.get_state(), "perm": perm, "next_batch": b,
+                            "run_loss": run_loss, "run_n": run_n}}, ckpt_last)
                     raise TrainingInterrupted(ckpt_last, epoch + 1, step)
                 t0 = time.perf_counter()
                 idx = perm[b * cfg.batch:(b + 1) * cfg.batch]
                 idx = idx[rank::world]  # this rank's shard of the global batch
                 if augment is not None:  # corrupted input; the geometric loss sees the clean subset
-                    x, x_geo = augment_batch(_pool_of(train_data, idx), cfg.points, augment, gen)
+                    x, x_geo = augment_batch(train_data["pool"][idx], cfg.points, augment, gen)
                 else:
                     x = x_geo = batch_points(train_data, idx, cfg.points, gen)
                 y = train_data["params"][idx]
@@ -259,10 +257,7 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
             is_best = val["val_loss"] < best
             best = min(best, val["val_loss"])
             if rank == 0:
-                ck = {"model": cfg.model, "config": model.config, "preset": preset_name,
-                      "state_dict": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch,
-                      "step": step, "history": history, "total_steps": total_steps,
-                      "train_seconds": train_seconds, "best": best, "train_config": asdict(cfg)}
+                ck = checkpoint(epoch)
                 _atomic_torch_save(ck, ckpt_last)
                 if is_best:
                     _atomic_torch_save({k: ck[k] for k in ("model", "config", "preset", "state_dict", "epoch",

@@ -36,7 +36,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | 
         pc = path.parent / "config.json"
         parent_cfg = json.loads(pc.read_text()) if pc.is_file() else {}
     if chain:
-        meta["init_from"] = chain[0] if len(chain) == 1 else chain
+        meta["init_from"] = chain  # nearest parent first
     meta["total_train_seconds"] = total
     if report:
         meta["evaluation"] = json.loads(Path(report).read_text())
