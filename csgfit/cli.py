@@ -40,7 +40,15 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                   context_settings={"help_option_names": ["-h", "--help"]})
 
 _SUBCOMMANDS = ("fit", "mesh", "make-scenes", "batch")
-_STATE = {"verbose": False}
+_STATE = {"verbose": False, "interrupted": False}
+
+
+def _on_sigint(signum, frame):
+    """Ctrl-C: remember it, then interrupt as Python does. A native extension that is being imported
+    when the signal lands (open3d's pybind module) turns the KeyboardInterrupt into an ImportError;
+    the flag lets :func:`_guard` still report it as an interruption (exit 130) and not as a crash."""
+    _STATE["interrupted"] = True
+    raise KeyboardInterrupt
 
 
 @app.command("fit")
@@ -136,18 +144,30 @@ def batch_command(
 
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; ``csgfit SCAN ...`` is routed to the ``fit`` command."""
+    import signal
+
     args = list(sys.argv[1:] if argv is None else argv)
+    if argv is None and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)  # only as the console script: a host program keeps its own
     if args and args[0] not in _SUBCOMMANDS and args[0] not in ("-h", "--help"):
         args = ["fit", *args]
     try:
         app(args=args, prog_name="csgfit", standalone_mode=True)
     except SystemExit as exc:
         code = exc.code
-        return int(code) if isinstance(code, int) else (0 if code is None else 1)
+        code = int(code) if isinstance(code, int) else (0 if code is None else 1)
     except KeyboardInterrupt:  # pragma: no cover - raised outside a command (e.g. at import)
-        _error("interrupted", 130)
-        return 130
-    return 0
+        _console().print("[red]error:[/red] interrupted", highlight=False)
+        code = 130
+    else:
+        code = 0
+    if code == 130 and _STATE["interrupted"]:
+        # A Ctrl-C that cut a native module's initialisation (open3d) leaves it half set up, and its
+        # finalisers then turn the exit status into 1; our outputs are already cleaned up: leave now.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return code
 
 
 # ------------------------------------------------------------------------------------------------
@@ -279,14 +299,19 @@ def _guard(fn: Callable[[], None]) -> None:
         _error("interrupted", 130)
     except CsgfitError as exc:
         _error(str(exc) or type(exc).__name__, getattr(exc, "exit_code", 1))
-    except ValueError as exc:  # regpn / pipelines parameter errors are ValueErrors with one-line messages
+    except Exception as exc:
+        if _STATE["interrupted"]:  # Ctrl-C that a native import re-raised as another exception
+            _error("interrupted", 130)
         from importlib import import_module
 
+        # regpn / pipelines parameter errors are ValueErrors with one-line messages
         kinds = [getattr(import_module("pipelines"), "PipelineError", ()),
                  getattr(import_module("regpn.params"), "ParameterError", ())]
-        if not any(isinstance(exc, k) for k in kinds if k):
-            raise
-        _error(str(exc), 6 if isinstance(exc, kinds[0]) else 4)
+        for kind, code in zip(kinds, (6, 4)):
+            if kind and isinstance(exc, kind):
+                _error(str(exc), code)
+        # anything else is a bug of ours: still one line (the traceback with -v), exit 1
+        _error(f"internal error ({type(exc).__name__}: {exc}); please report it with the output of -v", 1)
 
 
 def _error(message: str, code: int) -> None:

@@ -153,19 +153,64 @@ def test_byte_identical_across_runs_and_threads(scan_file, tmp_path):
     assert outs[0] == outs[1] == outs[2]
 
 
-def test_sigint_leaves_no_partial_outputs(tmp_path):
-    pts, nrm = scan_scene(make_scene("flange", 0), n_points=20000, seed=0)
-    src = write_cloud(tmp_path / "scan.ply", pts, nrm)
-    out = tmp_path / "out"
+def _interrupt_fit(tmp_path, wait_for: str | None, after: float = 0.0):
+    """Start `csgfit` on a flange scan, send SIGINT once stderr shows `wait_for` (None: as soon as the
+    process has mapped open3d's native library, i.e. while `import open3d` runs, plus `after` s) and return
+    (returncode, stderr, files left in the output folder)."""
+    import threading
+
+    src = tmp_path / "scan.ply"
+    if not src.is_file():
+        pts, nrm = scan_scene(make_scene("flange", 0), n_points=20000, seed=0)
+        write_cloud(src, pts, nrm)
+    out = tmp_path / f"out{after}"
     out.mkdir()
     proc = subprocess.Popen(CSGFIT + [str(src), "-o", str(out / "t.json"), "--mesh", str(out / "m.stl"),
                                       "--png", str(out / "p.png"), "--threads", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(4.0)  # inside the pipeline (imports + preprocessing take longer than this)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    seen = threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line)
+            if wait_for is not None and wait_for in line:
+                seen.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    if wait_for is None:
+        maps, t0 = Path(f"/proc/{proc.pid}/maps"), time.time()
+        while proc.poll() is None and time.time() - t0 < 240 and "open3d" not in maps.read_text():
+            time.sleep(0.005)
+        time.sleep(after)
+    else:
+        assert seen.wait(timeout=240) or proc.poll() is not None, "".join(lines)[-800:]
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    if proc.returncode == 0:
+    proc.wait(timeout=120)
+    reader.join(timeout=10)
+    return proc.returncode, "".join(lines), sorted(p.name for p in out.iterdir())
+
+
+def test_sigint_inside_the_pipeline_leaves_no_partial_outputs(tmp_path):
+    # signal only once a stage has finished, so this is inside the pipeline on any machine speed
+    code, err, left = _interrupt_fit(tmp_path, wait_for="\u2713")
+    if code == 0:
         pytest.skip("the run finished before the signal arrived")
-    assert proc.returncode == 130, err.decode()[-800:]
-    assert "Traceback" not in err.decode()
-    assert list(out.iterdir()) == []
+    assert code == 130, err[-800:]
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "error: interrupted"
+    assert left == []
+
+
+def test_sigint_during_imports_is_an_interruption_not_a_crash(tmp_path):
+    # CI once caught the signal while open3d's native module was initialising: pybind turned the
+    # KeyboardInterrupt into "ImportError: initialization failed", a traceback and exit 1 (and the
+    # half-initialised module's finalisers turned even a clean exit(130) into 1). Here that window was
+    # 20-200 ms after the library is mapped; the delays cover it and the moments around it.
+    if not Path("/proc/self/maps").is_file():
+        pytest.skip("needs /proc to see when open3d is being imported")
+    for after in (0.0, 0.05, 0.1, 0.2, 0.4):
+        code, err, left = _interrupt_fit(tmp_path, wait_for=None, after=after)
+        assert code == 130, (after, err[-800:])
+        assert "Traceback" not in err and "\u256d" not in err, (after, err[-800:])  # no rich traceback box
+        assert err.strip().splitlines()[-1] == "error: interrupted", (after, err[-800:])
+        assert left == []
