@@ -10,6 +10,11 @@ points written by ``regpn make-dataset --pool``) with, per object and independen
 * Gaussian noise: sigma up to ``noise`` times the cloud's bounding-box diagonal,
 * outliers: a random fraction up to ``outliers`` replaced by uniform points in the bounding box.
 
+With ``flips`` every object (clean ones too) also gets random signs on y and z: exact symmetries of
+a supershape in its canonical frame (r1 is even in theta, r2 in phi; checked: the radial residual of
+flipped points under the true parameters stays at 7e-7, an x flip gives 2.7), so the labels stay
+right and each object counts four times against the M over-fitting of REGRESSION_NOTES.md.
+
 The subset is drawn by weighted sampling without replacement (Efraimidis-Spirakis keys
 ``log(u) / w``, top n), so every corruption is one vectorised op per batch. A fraction
 ``clean`` of the objects is left uncorrupted (a plain random subset of the pool).
@@ -34,9 +39,12 @@ class AugmentConfig:
     partial: float = 0.35     # max fraction removed behind a random plane
     outliers: float = 0.05    # max fraction of outlier points
     nonuniform: float = 2.0   # max density-gradient strength
+    flips: bool = False       # random y / z sign flips (exact symmetries), on every object
 
     def __post_init__(self):
         for k, v in asdict(self).items():
+            if k == "flips":
+                continue
             if not 0.0 <= v or (k in ("clean", "p_each", "partial", "outliers") and v > 1.0):
                 raise ValueError(f"augment {k} must be in [0, 1] (noise, nonuniform: >= 0), got {v}")
         if self.partial > 0.7:
@@ -99,6 +107,10 @@ def augment_batch(pool: torch.Tensor, n_points: int, cfg: AugmentConfig,
     is_out = u(B, n_points) < frac[:, None]
     box = lo[:, None] + u(B, n_points, 3) * (hi - lo)[:, None]
     pts = torch.where(is_out[..., None], box, pts)
+    if cfg.flips:  # drawn last, so configurations without flips keep their exact random stream
+        sign = torch.ones(B, 1, 3)
+        sign[:, 0, 1:] = torch.where(u(B, 2) < 0.5, -1.0, 1.0)
+        pts, clean = pts * sign, clean * sign
     return pts, clean
 
 

@@ -10,7 +10,7 @@ import torch
 
 from .models import build_model
 from .params import get_preset
-from .refine import candidates_from_pairs, refine as refine_candidates, select_best
+from .refine import candidates_from_pairs, refine_and_select
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Points per cloud used by the refinement (the first ones; clouds come in random order).
@@ -59,8 +59,14 @@ class Regressor:
         return np.take_along_axis(clouds, idx[..., None], axis=1)
 
     def predict(self, clouds, refine: bool = False, *, batch_size: int = 256, topk: int = 3,
-                refine_iters: int = 12, seed: int = 0, return_residual: bool = False):
-        """Shapes: clouds (B, N, 3) or (N, 3) -> (B, 10) [or (10,)]; with return_residual also (B,) rms."""
+                refine_iters: int = 12, polish: int = 3, polish_iters: int = 18, seed: int = 0,
+                return_residual: bool = False):
+        """Shapes: clouds (B, N, 3) or (N, 3) -> (B, 10) [or (10,)]; with return_residual also (B,) rms.
+
+        ``refine=True``: the ``topk`` x ``topk`` most probable (m, M) pairs, each refined ``refine_iters``
+        Levenberg-Marquardt steps, the ``polish`` best continued ``polish_iters`` steps, and the most probable
+        of those under residual x class prior (:func:`regpn.refine.refine_and_select`).
+        """
         arr = np.asarray(clouds, dtype=np.float32)
         single = arr.ndim == 2
         if single:
@@ -77,10 +83,9 @@ class Regressor:
                 if refine:
                     pairs, prob = self.model.topk_symmetry(out, topk)
                     cand = candidates_from_pairs(pred, pairs)
-                    params, r = refine_candidates(x, cand, self.preset, iters=refine_iters,
+                    pred, rms = refine_and_select(x, cand, self.preset, prob.clamp_min(1e-12).log(),
+                                                  iters=refine_iters, keep=polish, polish_iters=polish_iters,
                                                   max_points=REFINE_POINTS)
-                    pred, rms = select_best(params.double(), r.double(), log_prior=prob.clamp_min(1e-12).log(),
-                                            n_points=min(REFINE_POINTS, x.shape[1]))
                 return pred.numpy(), rms.numpy()
 
         # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: measured on the

@@ -73,6 +73,44 @@ def refine(points: torch.Tensor, init: torch.Tensor, preset: Preset, *, iters: i
     return out.to(init.dtype), torch.sqrt(cost).to(init.dtype)
 
 
+def posterior_score(rms: torch.Tensor, log_prior: torch.Tensor | None = None,
+                    n_points: int | None = None) -> torch.Tensor:
+    """The score :func:`select_best` minimises (see there). Shapes: rms (B, K), log_prior (B, K) -> (B, K)."""
+    if log_prior is None:
+        return rms
+    if n_points is None:
+        raise ValueError("select_best: n_points is needed with log_prior")
+    # n log(rms^2) as 2 n log(rms): squaring a clamped 1e-300 would underflow to log(0)
+    return 2.0 * n_points * torch.log(rms.double().clamp_min(1e-300)) - 2.0 * log_prior.double()
+
+
+def refine_and_select(points: torch.Tensor, init: torch.Tensor, preset: Preset, log_prior: torch.Tensor, *,
+                      iters: int = 12, keep: int = 3, polish_iters: int = 18,
+                      max_points: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
+    """Refine all K candidates ``iters`` steps, continue the ``keep`` best (posterior score) for
+    ``polish_iters`` more, and return the best of those.
+
+    Why two stages: with 12 steps for all 9 candidates the right (m, M) pair was among them for every one
+    of 300 clean test clouds, yet 4 picked a wrong pair because the right one had not converged; 30 steps
+    for all picks right on all 300 but cost 2.5x. The second stage gives the 30 steps only to the three
+    front-runners (measured on the same 300 clouds, shipped weights: clean 0.987 -> 1.000, 30 % missing
+    0.970 -> 0.990 symmetry accuracy; noise sigma 1 % 0.933 -> 0.923, i.e. within 3 clouds).
+
+    Shapes: points (B, N, 3), init (B, K, 10), log_prior (B, K) -> params (B, 10), rms (B,)
+    """
+    n = min(max_points, points.shape[1])
+    params, rms = refine(points, init, preset, iters=iters, max_points=max_points)
+    lp = log_prior.double()
+    if keep and polish_iters and keep < init.shape[1]:
+        idx = posterior_score(rms, lp, n).argsort(dim=1, stable=True)[:, :keep]
+        params = torch.gather(params, 1, idx[..., None].expand(-1, -1, params.shape[-1]))
+        lp = torch.gather(lp, 1, idx)
+        params, rms = refine(points, params, preset, iters=polish_iters, max_points=max_points)
+    elif polish_iters:
+        params, rms = refine(points, params, preset, iters=polish_iters, max_points=max_points)
+    return select_best(params.double(), rms.double(), log_prior=lp, n_points=n)
+
+
 def select_best(params: torch.Tensor, rms: torch.Tensor, *, log_prior: torch.Tensor | None = None,
                 n_points: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Best candidate per cloud.
@@ -87,14 +125,7 @@ def select_best(params: torch.Tensor, rms: torch.Tensor, *, log_prior: torch.Ten
 
     Shapes: params (B, K, 10), rms (B, K), log_prior (B, K) -> (B, 10), (B,)
     """
-    if log_prior is None:
-        score = rms
-    else:
-        if n_points is None:
-            raise ValueError("select_best: n_points is needed with log_prior")
-        # n log(rms^2) as 2 n log(rms): squaring a clamped 1e-300 would underflow to log(0)
-        score = 2.0 * n_points * torch.log(rms.double().clamp_min(1e-300)) - 2.0 * log_prior.double()
-    k = torch.argmin(score, dim=1)
+    k = torch.argmin(posterior_score(rms, log_prior, n_points), dim=1)
     ar = torch.arange(len(k))
     return params[ar, k], rms[ar, k]
 

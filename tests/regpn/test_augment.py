@@ -74,3 +74,19 @@ def test_bad_config_is_rejected():
         AugmentConfig(partial=0.9)
     with pytest.raises(ValueError, match="clean"):
         AugmentConfig(clean=-0.1)
+
+
+def test_flips_are_exact_symmetries_and_keep_the_stream():
+    from regpn import supershape as ss
+
+    d = generate_split(SynthConfig(preset="paper", pool=1024), 24, 3, "train", workers=1)
+    pool, params = torch.from_numpy(d["pool"]), torch.from_numpy(d["params"]).double()
+    plain, _ = augment_batch(pool, 512, AugmentConfig(clean=1.0), torch.Generator().manual_seed(5))
+    x, c = augment_batch(pool, 512, AugmentConfig(clean=1.0, flips=True), torch.Generator().manual_seed(5))
+    signs = torch.sign(x[:, :1] / plain[:, :1])[:, 0]  # (B, 3): the same points, some axes negated
+    assert torch.allclose(x.abs(), plain.abs()) and torch.equal(x, c)
+    assert bool((signs[:, 0] == 1).all()) and bool((signs[:, 1:] == -1).any()) and bool((signs[:, 1:] == 1).any())
+    # the labels stay right: the flipped points lie on the true supershape (x flips would not)
+    assert float(ss.radial_distance(x.double(), params[:, None]).abs().max()) < 1e-4
+    xf = plain.double() * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    assert float(ss.radial_distance(xf, params[:, None]).abs().max()) > 0.1
