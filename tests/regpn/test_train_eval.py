@@ -10,7 +10,7 @@ import torch
 from regpn.evaluate import format_table, mean_predictor, param_metrics, shape_cd_iou
 from regpn.params import get_preset
 from regpn.predict import Regressor
-from regpn.refine import refine, select_best
+from regpn.refine import refine, refine_and_select, select_best
 from regpn.synth import SynthConfig, write_dataset
 from regpn.train import TrainConfig, train
 
@@ -79,6 +79,27 @@ def test_refine_recovers_exponents_with_true_symmetry():
     wrong_prior = torch.log(torch.tensor([[0.02, 0.98]] * 6, dtype=torch.float64))
     best2, _ = select_best(out, rms, log_prior=wrong_prior, n_points=256)
     assert torch.equal(best2, best)
+
+
+def test_two_stage_refinement_polishes_the_front_runners():
+    from regpn import supershape as ss
+
+    pr = get_preset("paper")
+    params, _ = pr.sample(8, np.random.default_rng(11))
+    pts = torch.tensor(np.stack([ss.sample_surface(p, 256, i) for i, p in enumerate(params)]))
+    init = params.copy(); init[:, [1, 2, 3, 5, 6, 7]] = 60.0
+    # four candidates: the true pair last (the least probable), three wrong M's before it
+    cand = torch.tensor(np.stack([init] * 4, 1))
+    for k in range(3):
+        cand[:, k, 4] = torch.tensor((params[:, 4] + k) % 9 + 1)
+    prior = torch.log(torch.tensor([[0.4, 0.3, 0.2, 0.1]] * 8, dtype=torch.float64))
+    one, r1 = select_best(*refine(pts, cand, pr, iters=6), log_prior=prior, n_points=256)
+    two, r2 = refine_and_select(pts, cand, pr, prior, iters=6, keep=2, polish_iters=12)
+    assert torch.all(two[:, 4] == torch.tensor(params[:, 4]))      # the right M, found among the front-runners
+    assert bool((r2 <= r1 * (1 + 1e-9)).all()) and float(r2.max()) < float(r1.max())  # polishing lowers it
+    # without the second stage it is the one-stage pick
+    same, _ = refine_and_select(pts, cand, pr, prior, iters=6, keep=0, polish_iters=0)
+    assert torch.equal(same, one)
 
 
 def test_select_best_prior_breaks_near_ties():
