@@ -16,10 +16,11 @@ from regpn.params import get_preset
 from regpn.synth import SynthConfig, generate_split
 
 N = 48
-# Measured on this set with the shipped weights (session 2): network symmetry 0.771, acc_strict 0.401 (mean
-# predictor 0.086), median cd 0.0055 (mean predictor 0.033); refined (first 24) symmetry 0.958, median cd 9.1e-5.
-SYM_NET, STRICT_MARGIN, CD_NET = 0.70, 0.28, 0.0065
-SYM_REF, CD_REF = 0.91, 1.2e-4
+# Measured on this set with the shipped weights (session 3, runs/thresh-style check): network symmetry 0.875,
+# acc_strict 0.417 (mean predictor 0.086), median cd 0.0033 (mean predictor 0.033); refined (first 24, two-stage
+# refinement) symmetry 1.000, median cd 8.1e-5. (Session-2 weights on the same set: 0.771 / 0.401 / 0.0055.)
+SYM_NET, STRICT_MARGIN, CD_NET = 0.82, 0.30, 0.0040
+SYM_REF, CD_REF = 0.95, 1.1e-4
 
 
 @pytest.fixture(scope="module")
