@@ -101,12 +101,11 @@ def refine_and_select(points: torch.Tensor, init: torch.Tensor, preset: Preset, 
     n = min(max_points, points.shape[1])
     params, rms = refine(points, init, preset, iters=iters, max_points=max_points)
     lp = log_prior.double()
-    if keep and polish_iters and keep < init.shape[1]:
-        idx = posterior_score(rms, lp, n).argsort(dim=1, stable=True)[:, :keep]
-        params = torch.gather(params, 1, idx[..., None].expand(-1, -1, params.shape[-1]))
-        lp = torch.gather(lp, 1, idx)
-        params, rms = refine(points, params, preset, iters=polish_iters, max_points=max_points)
-    elif polish_iters:
+    if polish_iters:
+        if keep and keep < init.shape[1]:  # only the front-runners go on
+            idx = posterior_score(rms, lp, n).argsort(dim=1, stable=True)[:, :keep]
+            params = torch.gather(params, 1, idx[..., None].expand(-1, -1, params.shape[-1]))
+            lp = torch.gather(lp, 1, idx)
         params, rms = refine(points, params, preset, iters=polish_iters, max_points=max_points)
     return select_best(params.double(), rms.double(), log_prior=lp, n_points=n)
 
