@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, relative_paths, write_result  # noqa: E402
 from external import DATA, VARIANTS as EXT_VARIANTS, fmt, table  # noqa: E402
 
 SCENE_VARIANTS = {"clean": {}, "noisy": {"noise": 0.005, "outliers": 0.01}, "partial": {"n_views": 3}}
@@ -358,7 +358,8 @@ def main() -> None:
               "segmentation_seconds": seg_seconds}
     name = args.out_name or ("cluster_starts" if args.weights == "default" else f"cluster_starts_{args.weights}")
     path = write_result(name, {"config": config, "summary": summary, "mM_distribution": dist, "rows": rows})
-    md = ["# Regressor start on real pipeline clusters (issue 3)", "", f"Config: `{json.dumps(config, default=str)}`",
+    md = ["# Regressor start on real pipeline clusters (issue 3)", "",
+          f"Config: `{json.dumps(relative_paths(config), default=str)}`",
           "", "## Summary", "", legend, "", table(SUMMARY_HEADER, body, markdown=True), "",
           "## Regressor (m, M) on the clusters", "",
           f"Stage clusters: pairs {dist['stage']['pairs']}; raw m quantiles (0/25/50/75/100 %) "

@@ -9,7 +9,8 @@ README's convention, not the end of the run); the predicted mesh and tree.json g
 scored against ``mesh.off`` with :mod:`csgfit.metrics` (IoU only where ``meta.json`` has ``score_iou``). The
 trivial baselines of the README (aabb, obb, convex hull of the clean scan points) are scored in the same run.
 Organic models (spot, torus, double_torus) are summarised separately from the primitive-built ones.
-Writes benchmarks/results/external.json and external.md.
+Writes benchmarks/results/external.json and external.md (``--name`` for another name; paths relative to the
+repository).
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, relative_paths, write_result  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "inversecsg"
@@ -348,7 +349,7 @@ def main() -> None:
     path = write_result(result_name, {"config": config, "rows": rows, "baselines": base_rows, "summary": summary,
                                      "readme_baseline_check": readme_check})
     md = ["# External benchmark (InverseCSG public models)", "",
-          f"Config: `{json.dumps(config)}`", "", "## Summary", "",
+          f"Config: `{json.dumps(relative_paths(config))}`", "", "## Summary", "",
           "Failures counted (F=0, IoU=0, NC=0, CD_norm=1.0); IoU over the score_iou models; baselines from the "
           "clean scan points.", "", table(SUMMARY_HEADER, summary_body, markdown=True), ""]
     if rows:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, relative_paths, write_result  # noqa: E402
 from external import CHILD, REPO, child_env  # noqa: E402
 from speed import STAGES, benchmark_scan  # noqa: E402
 
@@ -157,7 +157,7 @@ def main() -> None:
                     print(f"  {f['self_s']:7.3f} self  {f['cumulative_s']:7.3f} cum  {f['function']}  {f['file']}")
             print("stages: " + ", ".join(f"{k} {v:.3f}" for k, v in prof["timings"].items()))
             RESULTS.mkdir(parents=True, exist_ok=True)
-            (RESULTS / "profile_pipeline.txt").write_text(prof.pop("tree_text"))
+            (RESULTS / "profile_pipeline.txt").write_text(relative_paths(prof.pop("tree_text")))
             doc["profile"] = prof
         if args.compare:
             cmp = compare(scan, args.compare, args.against, threads=args.threads, repeat=args.repeat,

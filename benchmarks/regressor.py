@@ -1,12 +1,14 @@
 """The shipped regressor: throughput and robustness (both modes) on freshly generated paper-preset test sets.
 
-    python benchmarks/regressor.py [--n 300] [--threads 2] [--weights default]
+    python benchmarks/regressor.py [--n 300] [--threads 2] [--weights default] [--baseline OLD.pt]
+                                   [--speed-only] [--name NAME]
 
 Throughput: clouds/s of Regressor.predict on 1,024 clouds (batch 256), network alone and with refinement,
 beside the forward pass alone (no FPS re-sampling, no decoding) measured in the same run.
 Robustness: clean, Gaussian noise sigma 0.5 / 1 / 2 % of the diagonal, 5 % outliers, 30 % missing (partial,
 cut by a random plane), non-uniform density. Test seeds (1000 + k) are disjoint from the training seed (0).
-Writes benchmarks/results/regressor.json and regressor.md.
+Writes benchmarks/results/regressor.json and regressor.md (``regressor_<weights>`` for other weights;
+``--speed-only``: regressor_speed[_<weights>].json).
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, relative_paths, write_result  # noqa: E402
 
 CONDITIONS = {
     "clean": {},
@@ -42,9 +44,11 @@ def main() -> None:
     ap.add_argument("--weights", default="default")
     ap.add_argument("--iou-limit", type=int, default=50)
     ap.add_argument("--speed-only", action="store_true",
-                    help="throughput only (writes benchmarks/results/regressor_speed.json)")
+                    help="throughput only (writes benchmarks/results/regressor_speed[_<weights>].json)")
     ap.add_argument("--baseline", default=None,
-                    help="another weights file (.pt) evaluated on the same clouds, e.g. the previous shipped one")
+                    help="another weights file (.pt) evaluated on the same clouds, e.g. an earlier version")
+    ap.add_argument("--name", default=None,
+                    help="result name (default regressor[_speed] for the default weights, else with _<weights>)")
     args = ap.parse_args()
 
     import numpy as np
@@ -62,8 +66,8 @@ def main() -> None:
 
     # throughput: Regressor.predict (BatchNorm folded; chunks of 32 clouds on `threads` worker threads with one
     # intra-op thread each) against the unchunked path measured in the same run: the unfolded model, one
-    # call per batch of 256 clouds with `threads` intra-op threads (how session 1 predicted; it shares the
-    # current layer code, so the amax pooling and the ball-query change speed up both sides).
+    # call per batch of 256 clouds with `threads` intra-op threads (the predictor before commit 66a1601; it
+    # shares the current layer code, so the amax pooling and the ball-query change speed up both sides).
     big = generate_split(SynthConfig(preset=preset), 1024, 999, "test", workers=2)["points"]
     ck = torch.load(regpn.predict.WEIGHTS_DIR / f"{args.weights}.pt", map_location="cpu", weights_only=False)
     raw = build_model(ck["model"], **ck["config"])
@@ -115,8 +119,9 @@ def main() -> None:
           f"x{pair_ratio:.2f}; range {min(n for _, n in pairs):.0f}-{max(n for _, n in pairs):.0f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
           f"{100 * chunk_idx / chunk_fwd:.0f} % of a chunk's forward pass")
 
+    suffix = "" if args.weights == "default" else f"_{args.weights}"
     if args.speed_only:
-        write_result("regressor_speed", {"config": vars(args), "speed": speed})
+        write_result(args.name or f"regressor_speed{suffix}", {"config": vars(args), "speed": speed})
         return
     base = regpn.predict.Regressor.from_checkpoint(args.baseline) if args.baseline else None
     rows, results = {}, {}
@@ -139,12 +144,12 @@ def main() -> None:
           f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run), "
           f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
           f"of a chunk's forward pass."
-          + (f" Rows marked `baseline` are {args.baseline} on the same clouds." if base else "")
+          + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
           + f"\n\n{table}\n")
     print(md)
-    (RESULTS / "regressor.md").write_text(md)
-    write_result("regressor", {"config": vars(args), "speed": speed, "conditions": CONDITIONS,
-                               "results": results})
+    name = args.name or f"regressor{suffix}"
+    (RESULTS / f"{name}.md").write_text(md)
+    write_result(name, {"config": vars(args), "speed": speed, "conditions": CONDITIONS, "results": results})
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, relative_paths, write_result  # noqa: E402
 from external import (BASELINES, REPO, baseline_meshes, diagnose, evaluate_row, fmt, run_fit,  # noqa: E402
                       summarize, table)
 
@@ -145,7 +145,7 @@ def main() -> None:
               "scene_seeds": seeds}
     path = write_result("scenes", {"config": config, "rows": rows, "baselines": base_rows, "summary": summary,
                                    "by_kind": by_kind})
-    md = ["# Synthetic scenes benchmark", "", f"Config: `{json.dumps(config)}`", "", "## Summary", "",
+    md = ["# Synthetic scenes benchmark", "", f"Config: `{json.dumps(relative_paths(config))}`", "", "## Summary", "",
           "Failures counted (F=0, IoU=0, NC=0, CD_norm=1.0); baselines from the same scan points as the fit.", "",
           table(SUMMARY_HEADER, body, markdown=True), "", "## Per kind (csgfit)", "",
           table(kind_header, kind_body, markdown=True), "", "## Per scene", "",

@@ -1,10 +1,11 @@
 """The second shipped regressor (regpn/weights/industrial.pt, `industrial` preset: boxes, cylinders, spheres,
 rounded blocks, prisms) on a freshly generated industrial test set (seed never used in training).
 
-Measured on this set (session 2): network symmetry 1.000 (mean predictor 0.917: m, M are nearly constant in
-this preset), acc_strict 0.610 (mean predictor 0.185), median cd 0.00105 (mean predictor 0.0228); refined
-(first 24) median cd 4.7e-5. Refined symmetry is lower (0.71) and not asserted: for spheres and cylinders
-(n = 2) every m draws the same surface, so the residual cannot tell the pairs apart.
+Measured on this set with the industrial 1.0.0 weights (commit 8331d2b): network symmetry 1.000 (mean
+predictor 0.917: m, M are nearly constant in this preset), acc_strict 0.610 (mean predictor 0.185), median cd
+0.00105 (mean predictor 0.0228); refined (first 24) median cd 4.7e-5. Refined symmetry is lower (0.71) and not
+asserted: for spheres and cylinders (n = 2) every m draws the same surface, so the residual cannot tell the
+pairs apart.
 """
 from __future__ import annotations
 

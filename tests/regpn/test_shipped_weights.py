@@ -1,7 +1,7 @@
 """The shipped regressor (regpn/weights/default.pt) on a freshly generated test set (seed never used in training).
 
-Thresholds come from measurements on this set (see the closing notes / benchmarks/results/regressor.json);
-they sit just under the measured values so a regression in the weights or the predictor shows up.
+Thresholds sit just under the values measured on this set (the comment below; larger sets:
+benchmarks/RESULTS.md), so a regression in the weights or the predictor shows up.
 """
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ from regpn.params import get_preset
 from regpn.synth import SynthConfig, generate_split
 
 N = 48
-# Measured on this set with the shipped weights (session 3, runs/thresh-style check): network symmetry 0.875,
-# acc_strict 0.417 (mean predictor 0.086), median cd 0.0033 (mean predictor 0.033); refined (first 24, two-stage
-# refinement) symmetry 1.000, median cd 8.1e-5. (Session-2 weights on the same set: 0.771 / 0.401 / 0.0055.)
+# Measured on this set with the default 1.0.0 weights (commit 594af66): network symmetry 0.875, acc_strict
+# 0.417 (mean predictor 0.086), median cd 0.0033 (mean predictor 0.033); refined (first 24, two-stage
+# refinement) symmetry 1.000, median cd 8.1e-5. (Default 0.2.0 weights on the same set: 0.771 / 0.401 / 0.0055.)
 SYM_NET, STRICT_MARGIN, CD_NET = 0.82, 0.30, 0.0040
 SYM_REF, CD_REF = 0.95, 1.1e-4
 
