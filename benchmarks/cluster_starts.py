@@ -9,14 +9,15 @@ pipeline config, the first two steps run as the pipeline runs them) on (a) the s
 benchmarks/scenes.py (``random_scene(seed0 + i)``, ``scan_scene(..., n_points=20000, seed=seed0 + i)``, variants
 clean / noisy) and (b) the InverseCSG public models of benchmarks/external.py (``scan.ply`` or
 ``scan_noisy.ply``, ``--external-variants``). A segment is a "stage" cluster when the fit stage fits it
-(free / cone, at least ``_MIN_FREE_FRAC`` of the cloud, among the ``_MAX_FREE`` largest: ``csgfit.stages._fit_free``'s selection);
+(``csgfit.fit.clusters_to_fit``: free / cone, at least ``FitConfig.min_free_frac`` of the cloud, the
+``FitConfig.max_free`` largest);
 with ``--all-segments`` the other segments (planes, cylinders, spheres, free pieces below the stage's size
 threshold; per kind and cloud the ``--max-other`` largest of at least ``--other-min`` points) are fitted too:
 the pipeline never fits those with a supershape, they only show how the starts do on box faces / cylinder
 patches (the stage's clusters are few).
 
 Every cluster is fitted with ``csgfit.fit.fit_primitive`` exactly as the stage calls it (the pipeline's
-``multi_start`` kinds, ``noise = pre.noise_sigma``, ``max_points = _FIT_POINTS``, ``max_nfev = refine_steps``,
+``multi_start`` kinds, ``noise = pre.noise_sigma``, ``max_points = FitConfig.fit_points``, ``max_nfev = refine_steps``,
 ``exponent_max``), in four modes:
 
 * ``templates``: ``regressor=None`` (the ``regpn_refine`` stage without weights: "regressor" in the kinds
@@ -56,13 +57,13 @@ MODES = ("templates", "regressor", "templates+reg", "reg_only")
 # ------------------------------------------------------------------------------------------------
 def segment_cloud(chain, points, normals, *, seed: int, threads: int):
     """The pipeline's preprocess + segmentation stages on one scan -> (Segmented, seconds)."""
-    from csgfit.api import _thread_limit
     from csgfit.stages import Chain, ScanInput
     from csgfit.validation import check_cloud
+    from regpn.threads import thread_limit
 
     p, n = check_cloud(points, normals)
     steps = tuple(s for s in chain.steps if s[0] in ("preprocess", "segmentation"))
-    with _thread_limit(threads):
+    with thread_limit(threads):
         res = Chain(steps, chain.output).run(ScanInput(p, n), seed=seed)
     return res.output, res.timings["total"]
 
@@ -70,11 +71,9 @@ def segment_cloud(chain, points, normals, *, seed: int, threads: int):
 def pick_segments(seg, *, all_segments: bool, max_other: int, other_min: int = 200) -> list[tuple[int, bool]]:
     """(segment index, fitted by the stage) pairs: the stage's own selection, then (optionally) the others:
     per kind, the ``max_other`` largest segments of at least ``other_min`` points."""
-    from csgfit import stages
+    from csgfit.fit import FitConfig, clusters_to_fit
 
-    n_min = max(30, int(stages._MIN_FREE_FRAC * len(seg.points)))
-    order = [i for i, s in enumerate(seg.segments) if s.kind in ("free", "cone") and len(s.indices) >= n_min]
-    stage = set(sorted(order, key=lambda i: (-len(seg.segments[i].indices), i))[:stages._MAX_FREE])
+    stage = set(clusters_to_fit(seg.segments, len(seg.points), FitConfig()))
     out = [(i, True) for i in sorted(stage)]
     if all_segments:
         other = []
@@ -90,14 +89,14 @@ def pick_segments(seg, *, all_segments: bool, max_other: int, other_min: int = 2
 # fitting one cluster
 # ------------------------------------------------------------------------------------------------
 def fit_cluster(P, N, *, model, fit_params: dict, noise: float, seed: int) -> dict:
-    from csgfit import stages
-    from csgfit.fit import fit_primitive, fit_starts, radial_residual
-    from csgfit.normalize import normalize_cluster, resample
+    from csgfit.fit import FitConfig, fit_primitive, fit_starts, radial_residual
+    from csgfit.fit.normalize import normalize_cluster, resample
 
-    kinds = stages._start_kinds(fit_params.get("multi_start", ("box", "cylinder", "sphere")))
-    steps = int(fit_params.get("refine_steps", 60))
-    kw = dict(seed=seed, noise=noise, max_points=stages._FIT_POINTS, max_nfev=steps or None,
-              exponent_max=float(fit_params.get("exponent_max", 100.0)))
+    cfg = FitConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fit_params.items()
+                       if k in FitConfig.__dataclass_fields__})
+    kinds = list(dict.fromkeys(str(s) for s in cfg.multi_start))
+    kw = dict(seed=seed, noise=noise, max_points=cfg.fit_points, max_nfev=cfg.refine_steps,
+              exponent_max=cfg.exponent_max, regressor_points=cfg.n_points)
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     plus = list(dict.fromkeys(kinds + ["rounded_box", "regressor"]))
     calls = {"templates": (kinds, None), "regressor": (kinds, model), "templates+reg": (plus, model),
@@ -232,11 +231,13 @@ def main() -> None:
     import torch
 
     import regpn
-    from csgfit.api import _thread_limit, load_pipeline
+    from csgfit.api import load_pipeline
+    from regpn.threads import thread_limit
     from csgfit.io import read_cloud
     from csgfit.stages import build_chain
 
-    torch.set_num_threads(args.threads)
+    from regpn.threads import hold_thread_limit
+    hold_thread_limit(args.threads, blas=False, openmp=False)  # torch's pool, for the whole run
     cfg = load_pipeline(args.pipeline)
     chain = build_chain(cfg)
     fit_params = dict(cfg.fit.params.to_dict())
@@ -289,7 +290,7 @@ def main() -> None:
         for i, staged in picked:
             s = seg.segments[i]
             idx = np.asarray(s.indices)
-            with _thread_limit(args.threads):
+            with thread_limit(args.threads):
                 r = fit_cluster(seg.points[idx], seg.normals[idx], model=model, fit_params=fit_params,
                                 noise=seg_data.pre.noise_sigma, seed=args.seed)
             rows.append({"source": source, "cloud": name, "group": group, "segment": i, "kind": s.kind,

@@ -12,6 +12,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from regpn.threads import thread_limit
+
 from .exceptions import ConfigError, ParameterError
 
 __all__ = ["fit_primitives", "CSGFit"]
@@ -142,7 +144,7 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     c = read_cloud(cloud)
     points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
     chain = build_chain(cfg)
-    with _thread_limit(threads):
+    with thread_limit(threads):
         result = chain.run(ScanInput(points, normals), seed=int(seed), progress=progress)
     out = result.output
     build = out.build
@@ -167,66 +169,18 @@ def load_pipeline(pipeline: Any, overrides: dict | None = None):
     return cfg
 
 
-def _metrics(build, points, output: dict) -> dict:
-    from scipy.spatial import cKDTree
+def _metrics(build, points, output) -> dict:
+    from .csg.evaluate import is_solid
+    from .metrics import coverage as coverage_of
 
     mesh = build.mesh
     m = build.metrics
-    P = np.asarray(points, float)
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
-    from .csg.build import is_solid
-
     valid = is_solid(mesh)
     coverage = None
-    if output.get("check_against_scan", True) and valid:
-        import trimesh
-
-        frac = float(output.get("coverage_frac", 0.01))
-        samples, _ = trimesh.sample.sample_surface(mesh, 50000, seed=0)
-        d, _ = cKDTree(samples).query(P)
-        coverage = float(np.mean(d <= frac * diag))
+    if output.check_against_scan and valid:
+        coverage = coverage_of(points, mesh, frac=output.coverage_frac)
     return {
         "cd": m.get("cd_scan"), "coverage": coverage, "n_prims": int(build.tree.n_primitives), "valid": valid,
         "fallback": m.get("fallback", False), "label_error": m.get("label_error"),
         "n_candidates": m.get("n_candidates"),
     }
-
-
-class _thread_limit:
-    """Limit BLAS/OpenMP (threadpoolctl, when installed) and torch threads inside a ``with`` block."""
-
-    def __init__(self, threads: int | None) -> None:
-        self.threads = threads
-        self._ctl = None
-        self._torch = None
-
-    def __enter__(self):
-        if self.threads is None:
-            return self
-        try:
-            from threadpoolctl import threadpool_limits
-
-            self._ctl = threadpool_limits(int(self.threads))
-        except ImportError:  # optional: without it only torch is limited
-            self._ctl = None
-        import sys
-
-        from . import fit
-
-        fit.TORCH_THREADS[0] = int(self.threads)  # applied when the regressor runs (torch loads lazily)
-        torch = sys.modules.get("torch")
-        if torch is not None:
-            self._torch = (torch, torch.get_num_threads())
-            torch.set_num_threads(int(self.threads))
-        return self
-
-    def __exit__(self, *exc):
-        if self.threads is not None:
-            from . import fit
-
-            fit.TORCH_THREADS[0] = None
-        if self._ctl is not None:
-            self._ctl.restore_original_limits()
-        if self._torch is not None:
-            self._torch[0].set_num_threads(self._torch[1])
-        return False

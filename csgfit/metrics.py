@@ -38,6 +38,10 @@ from typing import Any
 
 import numpy as np
 
+from regpn.supershape import to_manifold
+
+from . import geometry
+from .csg.evaluate import is_solid
 from .exceptions import InputFileError, ParameterError
 
 __all__ = ["N_SAMPLES", "TAU_FRAC", "MC_POINTS", "load_mesh", "sample_surface", "chamfer", "fscore",
@@ -107,18 +111,11 @@ def sample_surface(mesh, n: int = N_SAMPLES, seed: int = 0) -> tuple[np.ndarray,
 
     Shapes: -> points (n, 3), normals (n, 3)
     """
-    V = np.asarray(mesh.vertices, np.float64)
-    tri = V[np.asarray(mesh.faces, np.int64)]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area2 = np.linalg.norm(cross, axis=1)
-    if len(tri) == 0 or not area2.sum() > 0:
-        raise ParameterError("cannot sample a mesh with no area")
-    rng = np.random.default_rng(seed)
-    fi = rng.choice(len(tri), size=int(n), p=area2 / area2.sum())
-    r1, r2 = rng.random(int(n)), rng.random(int(n))
-    s = np.sqrt(r1)
-    w = np.stack([1.0 - s, s * (1.0 - r2), s * r2], axis=1)
-    return np.einsum("nk,nkj->nj", w, tri[fi]), cross[fi] / area2[fi, None]
+    try:
+        points, normals, _ = geometry.sample_surface(mesh, n, seed)
+    except ValueError as exc:
+        raise ParameterError(str(exc)) from None
+    return points, normals
 
 
 def match_samples(gt, pr, n: int = N_SAMPLES) -> SampleMatch:
@@ -177,7 +174,7 @@ def iou_with_method(gt_mesh, pr_mesh, *, method: str = "auto", n_mc: int = MC_PO
     a, b = (_outward(load_mesh(x)) for x in (gt_mesh, pr_mesh))
     if method != "monte_carlo":
         try:
-            ma, mb = _manifold(a), _manifold(b)
+            ma, mb = (to_manifold(x.vertices, x.faces, double=True) for x in (a, b))
         except ValueError:
             if method == "exact":
                 raise
@@ -195,13 +192,7 @@ def valid(mesh) -> bool:
         m = load_mesh(mesh)
     except (InputFileError, ParameterError):
         return False
-    if len(m.faces) == 0 or not (m.is_watertight and m.is_winding_consistent and m.volume > 0):
-        return False
-    try:
-        _manifold(m)
-    except ValueError:
-        return False
-    return True
+    return is_solid(m)
 
 
 def coverage(points, mesh, frac: float = TAU_FRAC, diag: float | None = None) -> float:
@@ -212,7 +203,7 @@ def coverage(points, mesh, frac: float = TAU_FRAC, diag: float | None = None) ->
     P = np.asarray(points, np.float64)[:, :3]
     if diag is None:
         diag = float(np.linalg.norm(P.max(0) - P.min(0)))
-    return float(np.mean(_surface_distance(load_mesh(mesh), P) <= frac * diag))
+    return float(np.mean(geometry.surface_distance(load_mesh(mesh), P) <= frac * diag))
 
 
 def evaluate_prediction(gt_mesh_or_points, pr_mesh, *, score_iou: bool, points=None, n: int = N_SAMPLES) -> dict:
@@ -310,44 +301,15 @@ def _normal_consistency(m: SampleMatch) -> float | None:
 
 
 def _cd_surface(m: SampleMatch, gt, pr) -> float:
-    d_gt = _surface_distance(pr, m.gt_points)
-    d_pr = _surface_distance(gt, m.pr_points)
+    d_gt = geometry.surface_distance(pr, m.gt_points)
+    d_pr = geometry.surface_distance(gt, m.pr_points)
     return 0.5 * (float(d_gt.mean()) + float(d_pr.mean())) / m.diag
-
-
-def _scene(mesh):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    return scene
-
-
-def _surface_distance(mesh, points: np.ndarray) -> np.ndarray:
-    """Unsigned distance of each point to the mesh's triangles (open3d). Shapes: (N, 3) -> (N,)"""
-    import open3d as o3d
-
-    query = o3d.core.Tensor(np.ascontiguousarray(points, np.float32))
-    return _scene(mesh).compute_distance(query).numpy().astype(np.float64)
 
 
 def _outward(mesh):
     if mesh.volume < 0:
         mesh.invert()
     return mesh
-
-
-def _manifold(mesh):
-    """float64 manifold3d solid; ValueError when manifold3d rejects the mesh."""
-    import manifold3d
-
-    solid = manifold3d.Manifold(manifold3d.Mesh64(
-        vert_properties=np.ascontiguousarray(mesh.vertices, np.float64),
-        tri_verts=np.ascontiguousarray(mesh.faces, np.uint64)))
-    if solid.status() != manifold3d.Error.NoError:
-        raise ValueError(f"manifold3d rejected the mesh: {solid.status().name}")
-    return solid
 
 
 def _iou_monte_carlo(a, b, n: int, seed: int) -> tuple[float, str]:
@@ -362,7 +324,7 @@ def _iou_monte_carlo(a, b, n: int, seed: int) -> tuple[float, str]:
         import open3d as o3d
 
         q = o3d.core.Tensor(pts.astype(np.float32))
-        ina, inb = (_scene(x).compute_occupancy(q, nsamples=3).numpy() > 0 for x in (a, b))
+        ina, inb = (geometry.raycasting_scene(x).compute_occupancy(q, nsamples=3).numpy() > 0 for x in (a, b))
         how = "monte_carlo_o3d"
     union = int(np.sum(ina | inb))
     return (float(np.sum(ina & inb) / union) if union else 0.0), how

@@ -24,6 +24,7 @@ from regpn.params import ParameterError as _RegpnParameterError
 from regpn.params import validate_params
 
 from .exceptions import ParameterError
+from .geometry import rotation_to_axis
 
 __all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "DEFAULT_RESOLUTION", "kind_params",
            "quaternion_from_matrix", "matrix_from_quaternion"]
@@ -343,16 +344,7 @@ def _frame_for_axis(axis: Sequence[float]) -> np.ndarray:
     n = float(np.linalg.norm(a))
     if n < 1e-12:
         raise ParameterError("cylinder axis has zero length")
-    z = a / n
-    c = float(z[2])
-    if c > 1.0 - 1e-15:
-        return np.eye(3)
-    if c < -1.0 + 1e-15:
-        return np.diag([1.0, -1.0, -1.0])  # half turn about x
-    # Rodrigues for the rotation about k = e_z x z
-    k = np.array([-z[1], z[0], 0.0])
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + kx + kx @ kx / (1.0 + c)
+    return rotation_to_axis(a / n)
 
 
 def _vector(v: Any, n: int, what: str, allow_scalar: bool = False) -> np.ndarray:

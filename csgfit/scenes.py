@@ -19,6 +19,7 @@ import numpy as np
 from .csg.evaluate import mesh_of
 from .csg.tree import CSGTree
 from .exceptions import OutputError, ParameterError
+from .geometry import raycasting_scene
 from .primitives import Primitive
 
 __all__ = ["Scene", "SCENE_KINDS", "SCENE_PRIMITIVES", "make_scene", "random_scene", "scan_scene",
@@ -350,9 +351,7 @@ def _visible(mesh, pts: np.ndarray, nrm: np.ndarray, cams: np.ndarray, diag: flo
     """Points seen by at least one camera: front-facing and first ray hit at the point itself."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    scene = raycasting_scene(mesh)
     seen = np.zeros(len(pts), bool)
     tol = 1e-3 * diag
     for cam in cams:

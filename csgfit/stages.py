@@ -1,24 +1,39 @@
-"""The stage registry: pipeline config keys -> plain, timed stage functions.
+"""The stage registry: pipeline config keys -> plain, timed stage functions with typed settings.
 
-Every stage is ``fn(data_in, params, *, seed) -> data_out`` with frozen dataclasses in and out, so it
-can be tested, timed and swapped alone. :data:`STAGES` maps ``section -> registry key -> function`` with
-the keys of :mod:`pipelines.schema`; :func:`build_chain` turns a validated ``PipelineConfig`` into the
-:class:`Chain` that :func:`csgfit.api.fit_primitives` runs.
+Every stage is ``fn(data_in, settings, *, seed, output) -> data_out``: frozen dataclasses in and out, so it
+can be tested, timed and swapped alone. ``settings`` is the stage's frozen settings object
+(:class:`~csgfit.preprocess.PreprocessConfig`, :class:`~csgfit.segmentation.SegmentationConfig`,
+:class:`~csgfit.fit.FitConfig`, :class:`~csgfit.assemble.BuildConfig`), built by :func:`build_chain` from the
+validated pipeline section — whose values the schema (:mod:`pipelines.schema`) completed with its defaults, the
+only defaults a setting has. ``output`` is the pipeline's output section (:class:`OutputConfig`).
+:data:`STAGES` maps ``section -> registry key -> Stage`` with the keys of :mod:`pipelines.schema`.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from pipelines.schema import defaults
+
 from .exceptions import ConfigError
 
-__all__ = ["STAGES", "SECTIONS", "ScanInput", "Preprocessed", "Segmented", "Fitted", "FreeFit", "Assembled",
-           "Chain", "ChainResult", "build_chain", "register"]
+__all__ = ["STAGES", "SECTIONS", "Stage", "OutputConfig", "ScanInput", "Preprocessed", "Segmented", "Fitted",
+           "Assembled", "Chain", "ChainResult", "build_chain", "register", "GREEDY_BEAM"]
 
 SECTIONS = ("preprocess", "segmentation", "fit", "assemble")
+_OUT = defaults("output")
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """The pipeline's ``output`` section: mesh grid per primitive, whether and how to check against the scan."""
+
+    mesh_resolution: tuple[int, int] = _OUT["mesh_resolution"]
+    check_against_scan: bool = _OUT["check_against_scan"]
+    coverage_frac: float = _OUT["coverage_frac"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -34,7 +49,7 @@ class ScanInput:
 
 @dataclass(frozen=True, eq=False)
 class Preprocessed:
-    """``pre``: :class:`csgfit.segmentation.Preprocessed` (points, normals, noise_sigma, spacing, diag...)."""
+    """``pre``: :class:`csgfit.preprocess.Preprocessed` (points, normals, noise_sigma, spacing, diag...)."""
 
     pre: Any
 
@@ -48,17 +63,8 @@ class Segmented:
 
 
 @dataclass(frozen=True, eq=False)
-class FreeFit:
-    """A primitive fitted to one free (or cone) segment: segment index, FitResult, point indices."""
-
-    segment: int
-    result: Any
-    indices: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
 class Fitted:
-    """``Segmented`` plus the free segments' fitted primitives."""
+    """``Segmented`` plus the free segments' fitted primitives (:class:`csgfit.fit.ClusterFit`)."""
 
     pre: Any
     segmentation: Any
@@ -67,7 +73,7 @@ class Fitted:
 
 @dataclass(frozen=True, eq=False)
 class Assembled:
-    """``Fitted`` plus ``build``: :class:`csgfit.csg.build.BuildResult` (tree, mesh, metrics)."""
+    """``Fitted`` plus ``build``: :class:`csgfit.assemble.BuildResult` (tree, mesh, metrics)."""
 
     pre: Any
     segmentation: Any
@@ -78,53 +84,36 @@ class Assembled:
 # ------------------------------------------------------------------------------------------------
 # stages
 # ------------------------------------------------------------------------------------------------
-def preprocess_open3d_voxel(data: ScanInput, params: Mapping, *, seed: int = 0) -> Preprocessed:
+def preprocess_open3d_voxel(data: ScanInput, settings, *, seed: int = 0, output: OutputConfig) -> Preprocessed:
     """Voxel down-sampling, statistical outlier removal, outward normals, noise estimate."""
-    from .segmentation import preprocess
+    from .preprocess import preprocess
 
-    nb = int(params.get("outlier_neighbors", 20)) if params.get("remove_outliers", True) else 0
-    pre = preprocess(data.points, data.normals, target_points=int(params.get("target_points", 20000)),
-                     outlier_nb=nb, outlier_std=float(params.get("outlier_std", 2.5)),
-                     normal_k=int(params.get("normal_k", 30)), seed=seed)
-    return Preprocessed(pre)
+    return Preprocessed(preprocess(data.points, data.normals, settings, seed=seed))
 
 
-def preprocess_passthrough(data: ScanInput, params: Mapping, *, seed: int = 0) -> Preprocessed:
+def preprocess_passthrough(data: ScanInput, settings, *, seed: int = 0, output: OutputConfig) -> Preprocessed:
     """No down-sampling, no outlier removal; normals estimated only when missing."""
-    from .segmentation import preprocess
+    from .preprocess import PreprocessConfig, preprocess
 
-    return Preprocessed(preprocess(data.points, data.normals, target_points=0, outlier_nb=0, seed=seed))
+    cfg = PreprocessConfig(target_points=0, remove_outliers=False)
+    return Preprocessed(preprocess(data.points, data.normals, cfg, seed=seed))
 
 
-def segment_ransac_dbscan(data: Preprocessed, params: Mapping, *, seed: int = 0) -> Segmented:
+def segment_ransac_dbscan(data: Preprocessed, settings, *, seed: int = 0, output: OutputConfig) -> Segmented:
     """Cylinder-first RANSAC shapes + DBSCAN pieces + free clusters on the preprocessed cloud."""
-    from .segmentation import SegmentationConfig, segment
+    from .segmentation import segment
 
-    kw: dict = {"preprocess": False}
-    if "shapes" in params:
-        kw["kinds"] = tuple(params["shapes"])
-    dist = params.get("distance_frac", "auto")
-    if dist != "auto":
-        kw.update(eps_sigma=0.0, eps_diag=float(dist))
-    for src, dst in (("min_arc_deg", "min_arc_deg"), ("min_arc_fill", "min_arc_fill"),
-                     ("normal_angle_deg", "angle_deg"), ("snap_axes_deg", "snap_deg"),
-                     ("max_shapes", "max_shapes")):
-        if src in params:
-            kw[dst] = params[src]
-    if "iterations" in params:  # the config counts iterations per shape; the detector, hypotheses per round
-        kw["n_hypotheses"] = max(32, int(params["iterations"]) // 5)
-    seg = segment(data.pre.points, data.pre.normals, config=SegmentationConfig(**kw), seed=seed)
-    return Segmented(data.pre, seg)
+    return Segmented(data.pre, segment(data.pre.points, data.pre.normals, config=settings, seed=seed))
 
 
-def fit_regpn_refine(data: Segmented, params: Mapping, *, seed: int = 0) -> Fitted:
+def fit_regpn_refine(data: Segmented, settings, *, seed: int = 0, output: OutputConfig) -> Fitted:
     """Regressor (when weights exist) + template starts, refined; one primitive per free/cone segment."""
-    return _fit_free(data, params, seed, use_regressor="regressor" in params.get("multi_start", ["regressor"]))
+    return _fit(data, settings, seed)
 
 
-def fit_templates_only(data: Segmented, params: Mapping, *, seed: int = 0) -> Fitted:
+def fit_templates_only(data: Segmented, settings, *, seed: int = 0, output: OutputConfig) -> Fitted:
     """Template starts only (no regressor), refined; one primitive per free/cone segment."""
-    return _fit_free(data, params, seed, use_regressor=False)
+    return _fit(data, settings, seed)
 
 
 #: Forward selection keeps this many partial trees: a strict greedy list (1) is brittle (CSG_NOTES lesson 2;
@@ -132,30 +121,82 @@ def fit_templates_only(data: Segmented, params: Mapping, *, seed: int = 0) -> Fi
 GREEDY_BEAM = 3
 
 
-def assemble_greedy_labelled(data: Fitted, params: Mapping, *, seed: int = 0) -> Assembled:
+def assemble_greedy_labelled(data: Fitted, settings, *, seed: int = 0, output: OutputConfig) -> Assembled:
     """Greedy forward selection (keeping the :data:`GREEDY_BEAM` best partial trees) with pruning and
     reordering on labelled samples."""
-    return _assemble(data, params, seed, beam=GREEDY_BEAM)
+    return _assemble(data, settings, output, seed)
 
 
-def assemble_beam_labelled(data: Fitted, params: Mapping, *, seed: int = 0) -> Assembled:
+def assemble_beam_labelled(data: Fitted, settings, *, seed: int = 0, output: OutputConfig) -> Assembled:
     """Beam search (``beam_width``) with pruning and reordering on labelled samples."""
-    return _assemble(data, params, seed, beam=int(params.get("beam_width", 4)))
+    return _assemble(data, settings, output, seed)
 
 
-STAGES: dict[str, dict[str, Callable]] = {
-    "preprocess": {"open3d_voxel": preprocess_open3d_voxel, "passthrough": preprocess_passthrough},
-    "segmentation": {"ransac_dbscan": segment_ransac_dbscan},
-    "fit": {"regpn_refine": fit_regpn_refine, "templates_only": fit_templates_only},
-    "assemble": {"greedy_labelled": assemble_greedy_labelled, "beam_labelled": assemble_beam_labelled},
+def _preprocess_settings(params: Mapping):
+    from .preprocess import PreprocessConfig
+
+    return PreprocessConfig(**params)
+
+
+def _passthrough_settings(params: Mapping):
+    return None
+
+
+def _segmentation_settings(params: Mapping):
+    from .segmentation import SegmentationConfig
+
+    return SegmentationConfig(preprocess=False, **params)
+
+
+def _fit_settings(params: Mapping):
+    from .fit import FitConfig
+
+    return FitConfig(**params)
+
+
+def _templates_settings(params: Mapping):
+    from .fit import FitConfig
+
+    return FitConfig(weights=None, **params)
+
+
+def _greedy_settings(params: Mapping):
+    from .assemble import BuildConfig
+
+    return BuildConfig(beam_width=GREEDY_BEAM, **params)
+
+
+def _beam_settings(params: Mapping):
+    from .assemble import BuildConfig
+
+    return BuildConfig(**params)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A registered stage: its function and the builder of its settings from the validated parameters."""
+
+    run: Callable
+    settings: Callable[[Mapping], Any]
+
+
+STAGES: dict[str, dict[str, Stage]] = {
+    "preprocess": {"open3d_voxel": Stage(preprocess_open3d_voxel, _preprocess_settings),
+                   "passthrough": Stage(preprocess_passthrough, _passthrough_settings)},
+    "segmentation": {"ransac_dbscan": Stage(segment_ransac_dbscan, _segmentation_settings)},
+    "fit": {"regpn_refine": Stage(fit_regpn_refine, _fit_settings),
+            "templates_only": Stage(fit_templates_only, _templates_settings)},
+    "assemble": {"greedy_labelled": Stage(assemble_greedy_labelled, _greedy_settings),
+                 "beam_labelled": Stage(assemble_beam_labelled, _beam_settings)},
 }
 
 
-def register(section: str, key: str, fn: Callable) -> None:
-    """Add a stage implementation under ``STAGES[section][key]``."""
+def register(section: str, key: str, fn: Callable, settings: Callable[[Mapping], Any] = dict) -> None:
+    """Add a stage implementation under ``STAGES[section][key]``; ``settings`` turns the validated parameter
+    mapping into what ``fn`` receives (default: a plain dict)."""
     if section not in STAGES:
         raise ConfigError(f"unknown stage section {section!r}; expected one of {', '.join(SECTIONS)}")
-    STAGES[section][key] = fn
+    STAGES[section][key] = Stage(fn, settings)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -171,11 +212,11 @@ class ChainResult:
 
 @dataclass(frozen=True, eq=False)
 class Chain:
-    """Stages to run in order: tuples (section, key, function, params); ``output`` is the config's output
-    section (mesh resolution, coverage threshold...)."""
+    """Stages to run in order: tuples (section, key, function, settings); ``output`` is the config's output
+    section."""
 
     steps: tuple
-    output: Mapping
+    output: OutputConfig
 
     def run(self, scan: ScanInput, *, seed: int = 0, progress: Callable | None = None) -> ChainResult:
         """Run every stage, timing each; ``progress(section, key, index, total, seconds)`` is called with
@@ -183,11 +224,11 @@ class Chain:
         data: Any = scan
         timings: dict = {}
         t0 = time.perf_counter()
-        for i, (section, key, fn, params) in enumerate(self.steps):
+        for i, (section, key, fn, settings) in enumerate(self.steps):
             if progress is not None:
                 progress(section, key, i, len(self.steps), None)
             ts = time.perf_counter()
-            data = fn(data, params, seed=seed)
+            data = fn(data, settings, seed=seed, output=self.output)
             timings[section] = time.perf_counter() - ts
             if progress is not None:
                 progress(section, key, i, len(self.steps), timings[section])
@@ -203,73 +244,41 @@ def build_chain(pipeline_config) -> Chain:
     steps = []
     for section in SECTIONS:
         sc = getattr(pipeline_config, section)
-        impl = STAGES[section].get(sc.stage)
-        if impl is None:
+        stage = STAGES[section].get(sc.stage)
+        if stage is None:
             raise ConfigError(f"pipeline {pipeline_config.name!r}: {section} stage {sc.stage!r} is not "
                               f"registered in csgfit (known: {', '.join(STAGES[section])})")
-        params = dict(sc.params.to_dict())
-        if section == "assemble":  # the assembly meshes its tree at the output resolution
-            params["_output"] = dict(pipeline_config.output.to_dict())
-        steps.append((section, sc.stage, impl, params))
-    return Chain(tuple(steps), dict(pipeline_config.output.to_dict()))
+        steps.append((section, sc.stage, stage.run, stage.settings(_frozen(sc.params.to_dict()))))
+    out = _frozen(pipeline_config.output.to_dict())
+    known = {f.name for f in fields(OutputConfig)}
+    return Chain(tuple(steps), OutputConfig(**{k: v for k, v in out.items() if k in known}))
 
 
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
-#: free clusters smaller than this fraction of the cloud are not fitted (fillets, edge slivers)
-_MIN_FREE_FRAC = 0.02
-_MAX_FREE = 6
-#: points per start in the refinement (the stats use all of a cluster's points)
-_FIT_POINTS = 256
+def _frozen(params: Mapping) -> dict:
+    """Validated parameters with lists as tuples (settings objects are frozen and hashable)."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
 
 
-def _fit_free(data: Segmented, params: Mapping, seed: int, *, use_regressor: bool) -> Fitted:
-    from .fit import fit_primitive, load_regressor
+def _fit(data: Segmented, settings, seed: int) -> Fitted:
+    from .fit import fit_clusters
 
-    regressor = load_regressor(str(params.get("weights", "default"))) if use_regressor else None
     seg = data.segmentation
-    P, Nn = seg.points, seg.normals
-    kinds = _start_kinds(params.get("multi_start", ("box", "cylinder", "sphere")))
-    steps = int(params.get("refine_steps", 60))
-    n_min = max(30, int(_MIN_FREE_FRAC * len(P)))
-    order = [i for i, s in enumerate(seg.segments) if s.kind in ("free", "cone") and len(s.indices) >= n_min]
-    order = sorted(order, key=lambda i: (-len(seg.segments[i].indices), i))[:_MAX_FREE]
-    fits = []
-    for i in sorted(order):
-        s = seg.segments[i]
-        idx = np.asarray(s.indices)
-        res = fit_primitive(P[idx], Nn[idx], kinds=kinds, regressor=regressor,
-                            seed=seed, noise=data.pre.noise_sigma, max_points=_FIT_POINTS,
-                            max_nfev=steps or None, exponent_max=float(params.get("exponent_max", 100.0)))
-        fits.append(FreeFit(i, res, idx))
-    return Fitted(data.pre, seg, tuple(fits))
+    fits = fit_clusters(seg.points, seg.normals, seg.segments, noise_sigma=data.pre.noise_sigma, config=settings,
+                        seed=seed)
+    return Fitted(data.pre, seg, fits)
 
 
-def _start_kinds(starts) -> list[str]:
-    """Config starts -> :func:`csgfit.fit.fit_starts` kinds (same names; order kept, duplicates dropped)."""
-    return list(dict.fromkeys(str(s) for s in starts))
+def _assemble(data: Fitted, settings, output: OutputConfig, seed: int) -> Assembled:
+    from dataclasses import replace
 
+    from .assemble import build_tree
 
-def _assemble(data: Fitted, params: Mapping, seed: int, *, beam: int) -> Assembled:
-    from .csg.build import BuildConfig, build_tree
-
-    pre = data.pre
-    kw = {"beam": beam, "max_steps": int(params.get("max_primitives", 16))}
-    res = dict(params.get("_output", {})).get("mesh_resolution")
-    if res is not None:
-        kw["mesh_resolution"] = (int(res[0]), int(res[1]))
-    if "size_penalty" in params:
-        kw["penalty"] = float(params["size_penalty"])
-    if "n_volume_samples" in params:
-        kw["n_volume"] = int(params["n_volume_samples"])
-    if "split_components" in params:
-        kw["split_components"] = bool(params["split_components"])
-    eps = params.get("epsilon_frac", "auto")
-    if eps != "auto":
-        kw["epsilon_frac"] = float(eps)
-    cfg = BuildConfig(**kw)
+    cfg = replace(settings, mesh_resolution=tuple(int(v) for v in output.mesh_resolution))
     free = [(f.result.primitive, f.result.stats, f.indices) for f in data.fits]
-    res = build_tree(data.segmentation.points, data.segmentation.normals, data.segmentation.segments, free=free,
-                     noise_sigma=pre.noise_sigma, spacing=pre.spacing, config=cfg, seed=seed)
-    return Assembled(pre, data.segmentation, data.fits, res)
+    seg = data.segmentation
+    res = build_tree(seg.points, seg.normals, seg.segments, free=free, noise_sigma=data.pre.noise_sigma,
+                     spacing=data.pre.spacing, config=cfg, seed=seed)
+    return Assembled(data.pre, seg, data.fits, res)

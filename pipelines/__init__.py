@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import difflib
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -147,6 +148,11 @@ def from_dict(data: Mapping[str, Any], *, name: str | None = None, source: str =
         raise PipelineError(f"pipeline {source}: the config must be a mapping, got {type(data).__name__}")
     label = data.get("name", name) if isinstance(data.get("name", name), str) else name
     where = f"pipeline {label or source!r}"
+    if data.get("version") == 1:
+        data, dropped = _schema.upgrade_v1(dict(data))
+        if dropped:
+            warnings.warn(f"{where}: config format version 1; ignored the keys version 2 removed: "
+                          f"{', '.join(dropped)} (see pipelines.schema)", stacklevel=2)
     allowed = set(_schema.TOP_LEVEL) | set(_schema.SECTIONS)
     for key in data:
         if key not in allowed:

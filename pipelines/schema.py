@@ -5,7 +5,18 @@ A config has the top-level keys of :data:`TOP_LEVEL` and one mapping per section
 the parameters allowed (with types, ranges and defaults) depend on that key. The ``output`` section
 has no stage. Distances called ``*_frac`` are fractions of the cloud's bounding-box diagonal.
 
-csgfit's stage registry maps the same keys to functions; this module must not import csgfit.
+csgfit's stage registry maps the same keys to functions and builds each stage's typed settings from the
+values validated here: the defaults below are the only defaults of a stage setting, and every key is read by
+its stage (csgfit's test suite checks both). This module must not import csgfit.
+
+Config format versions
+    2 (current): ``segmentation.iterations`` became ``segmentation.hypotheses`` (RANSAC hypotheses per shape
+    kind and round, what the detector draws; version-1 ``iterations: k`` reads as ``hypotheses: max(32, k // 5)``,
+    the conversion version 1 applied); ``segmentation.cluster_eps_frac`` (a fraction of the diagonal no stage
+    read) became ``segmentation.cluster_eps_factor`` (a multiple of the sample spacing, what the splitting
+    uses); ``fit.refine_method`` and ``fit.fix_cylinder_spin`` are gone (one optimiser; a cylinder's spin is a
+    symmetry, never a parameter); ``segmentation.min_points``, ``fit.n_points`` and ``assemble.min_gain`` now
+    act. Version-1 files load: the removed keys are dropped with a warning (:data:`REMOVED_V1`).
 """
 from __future__ import annotations
 
@@ -13,7 +24,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Param", "TOP_LEVEL", "SECTIONS", "STAGES", "OUTPUT", "DEFAULT_STAGE", "check_value", "check_rules"]
+__all__ = ["Param", "TOP_LEVEL", "SECTIONS", "STAGES", "OUTPUT", "DEFAULT_STAGE", "VERSION", "REMOVED_V1",
+           "check_value", "check_rules", "defaults", "upgrade_v1"]
 
 _AUTO = "auto"
 
@@ -58,7 +70,7 @@ _STARTS = ("regressor", "box", "cylinder", "sphere", "rounded_box")
 
 TOP_LEVEL: dict[str, Param] = {
     "name": Param("str", None, "pipeline name (default: the file name without .yaml)"),
-    "version": _int(1, 1, 1, "config format version"),
+    "version": _int(2, 1, 2, "config format version (1 still loads, see the module docstring)"),
     "description": Param("str", "", "one line saying what the pipeline is for"),
 }
 
@@ -79,14 +91,17 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
     },
     "segmentation": {
         "ransac_dbscan": {
-            "shapes": Param("list", ["cylinder", "plane", "sphere"], "RANSAC shape kinds, tried in this order",
+            "shapes": Param("list", ["cylinder", "cone", "sphere", "plane"], "RANSAC shape kinds, tried in this order",
                             item=_str("plane", _PRIMITIVE_KINDS, "shape kind"), length=(1, 4)),
             "distance_frac": _float(_AUTO, 1e-5, 0.1, "inlier distance; auto = 3 sigma of the noise", auto=True),
-            "min_points": _int(100, 10, 1_000_000, "smallest segment kept"),
+            "min_points": _int(50, 10, 1_000_000, "fewest inliers of a detected shape (and at least 0.25 % of "
+                               "the points)"),
             "max_shapes": _int(30, 1, 500, "most shapes extracted"),
-            "iterations": _int(1000, 10, 100_000, "RANSAC iterations per shape"),
-            "normal_angle_deg": _float(20.0, 1.0, 90.0, "max normal deviation of an inlier"),
-            "cluster_eps_frac": _float(0.02, 1e-4, 0.5, "DBSCAN radius splitting shapes into parts"),
+            "hypotheses": _int(200, 8, 100_000, "RANSAC hypotheses drawn per shape kind and round"),
+            "normal_angle_deg": _float(20.0, 1.0, 89.0, "max normal deviation of an inlier (grown with the "
+                                       "normals' noise, at most 45)"),
+            "cluster_eps_factor": _float(2.0, 0.1, 50.0, "DBSCAN radius splitting a shape's inliers into "
+                                         "connected pieces, in median 8-NN spacings (density-relative)"),
             "min_arc_deg": _float(72.0, 10.0, 360.0, "a cylinder's normals must cover this arc"),
             "min_arc_fill": _float(0.7, 0.0, 1.0, "and fill this fraction of it"),
             "snap_axes_deg": _float(6.0, 0.0, 45.0, "snap axes to dominant directions within this angle"),
@@ -99,9 +114,7 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
             "multi_start": Param("list", ["regressor", "box", "cylinder"], "starting shapes for refinement",
                                  item=_str("regressor", _STARTS, "start"), length=(1, 5)),
             "refine_steps": _int(60, 0, 10_000, "refinement iterations per start (0: no refinement)"),
-            "refine_method": _str("least_squares", ("least_squares", "adam"), "refinement optimiser"),
             "exponent_max": _float(100.0, 2.0, 1000.0, "upper bound of every exponent n (keeps boxes bounded)"),
-            "fix_cylinder_spin": _bool(True, "freeze the free spin of cylinders about their axis"),
         },
         "templates_only": {
             "multi_start": Param("list", ["box", "cylinder", "sphere"], "template shapes to fit",
@@ -117,13 +130,15 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
             "n_volume_samples": _int(20000, 0, 2_000_000, "uniform box samples labelled by normal votes"),
             "max_primitives": _int(16, 1, 256, "largest tree"),
             "size_penalty": _float(0.001, 0.0, 1.0, "objective cost per primitive"),
-            "min_gain": _float(1e-4, 0.0, 1.0, "stop when a step improves the objective by less"),
+            "min_gain": _float(0.0, 0.0, 1.0, "a search step counts as progress only when it lowers the "
+                               "objective by more than this fraction of the surface samples' weight"),
         },
         "beam_labelled": {
             "epsilon_frac": _float(_AUTO, 1e-5, 0.2, "as greedy_labelled", auto=True),
             "n_volume_samples": _int(20000, 0, 2_000_000, "as greedy_labelled"),
             "max_primitives": _int(16, 1, 256, "largest tree"),
             "size_penalty": _float(0.001, 0.0, 1.0, "objective cost per primitive"),
+            "min_gain": _float(0.0, 0.0, 1.0, "as greedy_labelled"),
             "beam_width": _int(4, 1, 64, "trees kept per search step"),
             "split_components": _bool(True, "search each connected part of the overlap graph alone"),
         },
@@ -143,6 +158,43 @@ SECTIONS: tuple[str, ...] = ("preprocess", "segmentation", "fit", "assemble", "o
 #: Stage used when a section omits ``stage`` or is missing.
 DEFAULT_STAGE: dict[str, str] = {"preprocess": "open3d_voxel", "segmentation": "ransac_dbscan",
                                  "fit": "regpn_refine", "assemble": "greedy_labelled"}
+
+
+#: Current config format version.
+VERSION = 2
+#: Keys of version-1 configs that version 2 dropped, with why (loading a version-1 file drops them with a warning).
+REMOVED_V1: dict[str, str] = {
+    "segmentation.cluster_eps_frac": "no stage read it; the splitting radius is segmentation.cluster_eps_factor",
+    "fit.refine_method": "least squares is the only refinement",
+    "fit.fix_cylinder_spin": "a cylinder's spin is never a parameter",
+    "assemble.min_gain": "version 1 never applied it; version 2 applies it, so it is not carried over",
+}
+
+
+def defaults(section: str, stage: str | None = None) -> dict[str, Any]:
+    """The default value of every parameter of one stage (or of the ``output`` section when ``stage`` is None).
+
+    Lists come back as tuples (the frozen form a stage's settings hold).
+    """
+    spec = OUTPUT if section == "output" else STAGES[section][stage or DEFAULT_STAGE[section]]
+    return {k: tuple(p.default) if isinstance(p.default, list) else p.default for k, p in spec.items()}
+
+
+def upgrade_v1(data: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """A version-1 config mapping in the version-2 layout and the keys dropped on the way."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    dropped = []
+    for dotted in REMOVED_V1:
+        section, _, key = dotted.partition(".")
+        if isinstance(out.get(section), dict) and key in out[section]:
+            del out[section][key]
+            dropped.append(dotted)
+    seg = out.get("segmentation")
+    if isinstance(seg, dict) and "iterations" in seg:
+        it = seg.pop("iterations")
+        seg["hypotheses"] = max(32, int(it) // 5) if isinstance(it, int) and not isinstance(it, bool) else it
+    out["version"] = VERSION
+    return out, dropped
 
 
 def check_value(p: Param, value: Any, where: str) -> Any:

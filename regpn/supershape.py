@@ -251,16 +251,21 @@ def mesh(params, n_theta: int = 128, n_phi: int = 64):
     return np.concatenate([verts, poles]), _grid_faces(n_theta, n_phi)
 
 
-def to_manifold(vertices, faces):
+def to_manifold(vertices, faces, *, double: bool = False):
     """The single conversion of a triangle mesh to a ``manifold3d.Manifold``.
 
+    ``double``: keep float64 vertices (``Mesh64``; for exact volumes of evaluation meshes) instead of float32.
     Raises ValueError when manifold3d rejects the mesh (not a closed 2-manifold).
     """
     import manifold3d
 
-    m = manifold3d.Manifold(manifold3d.Mesh(
-        vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
-        tri_verts=np.ascontiguousarray(faces, dtype=np.uint32)))
+    if double:
+        mesh = manifold3d.Mesh64(vert_properties=np.ascontiguousarray(vertices, dtype=np.float64),
+                                 tri_verts=np.ascontiguousarray(faces, dtype=np.uint64))
+    else:
+        mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+                               tri_verts=np.ascontiguousarray(faces, dtype=np.uint32))
+    m = manifold3d.Manifold(mesh)
     status = m.status()
     if status != manifold3d.Error.NoError:
         raise ValueError(f"manifold3d rejected the mesh: {status.name}")

@@ -21,7 +21,7 @@ import numpy as np
 from ..exceptions import CsgfitError
 from .tree import CSGTree
 
-__all__ = ["evaluate", "mesh_of", "manifold_to_trimesh", "clean_solid", "CLEAN_TOLERANCE"]
+__all__ = ["evaluate", "mesh_of", "manifold_to_trimesh", "clean_solid", "is_solid", "CLEAN_TOLERANCE"]
 
 #: Default manifold3d simplification tolerance (fraction of the diagonal) of cleaning: none.
 CLEAN_TOLERANCE = 0.0
@@ -87,6 +87,24 @@ def manifold_to_trimesh(solid):
     verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3].reshape(-1, 3)
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
     return trimesh.Trimesh(vertices=verts, faces=faces, process=False)
+
+
+def is_solid(mesh) -> bool:
+    """A non-empty closed, consistently wound 2-manifold with positive volume, also after merging coincident
+    vertices (as every mesh reader and evaluator does), that manifold3d accepts. The one test of "valid solid"."""
+    from regpn.supershape import to_manifold
+
+    if mesh is None or len(mesh.faces) == 0:
+        return False
+    merged = mesh.copy()
+    merged.merge_vertices()
+    if not (merged.is_watertight and merged.is_winding_consistent and merged.volume > 0):
+        return False
+    try:
+        to_manifold(merged.vertices, merged.faces, double=True)
+    except ValueError:
+        return False
+    return True
 
 
 def clean_solid(solid, tolerance: float = CLEAN_TOLERANCE):

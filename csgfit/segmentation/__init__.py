@@ -19,8 +19,8 @@ from scipy.spatial import cKDTree
 from csgfit.segmentation.clustering import dbscan_clusters, default_cluster_eps, knn_spacing
 from csgfit.segmentation.config import SegmentationConfig
 from csgfit.segmentation.errors import SegmentationError, SegmentationInputError, SegmentationParameterError
-from csgfit.segmentation.normals import inward_patches
-from csgfit.segmentation.preprocess import Preprocessed, preprocess
+from csgfit.preprocess.normals import inward_patches
+from csgfit.preprocess.cloud import PreprocessConfig, Preprocessed, preprocess
 from csgfit.segmentation.ransac import Detection, absorb_leftovers, detect_shapes
 from csgfit.segmentation.shapes import ConeFit, CylinderFit, FreeFit, PlaneFit, SphereFit, \
     distances_and_alignment, flipped
@@ -30,6 +30,8 @@ __all__ = ["segment", "Segmentation", "Segment", "SegmentationConfig", "Segmenta
            "ConeFit", "FreeFit", "Preprocessed", "preprocess", "dbscan_clusters", "knn_spacing", "detect_shapes"]
 
 _MAX_ANGLE_DEG = 45.0
+#: neighbours of the noise and spacing estimates of a cloud segmented as given (``preprocess=False``)
+_AS_GIVEN_NORMAL_K = 20
 
 ShapeFit = Union[PlaneFit, CylinderFit, SphereFit, ConeFit, FreeFit]
 
@@ -139,16 +141,18 @@ def segment(points, normals=None, *, config: SegmentationConfig | None = None, s
             raise SegmentationInputError("normals: expected None when points is a Preprocessed cloud")
         pre = points
     elif cfg.preprocess:
-        pre = preprocess(points, normals, target_points=cfg.target_points, outlier_nb=cfg.outlier_nb,
-                         outlier_std=cfg.outlier_std, normal_k=cfg.normal_k, seed=seed)
+        pre = preprocess(points, normals, seed=seed)
     else:
-        pre = preprocess(points, normals, target_points=0, outlier_nb=0, normal_k=cfg.normal_k, seed=seed)
+        pre = preprocess(points, normals, PreprocessConfig(target_points=0, remove_outliers=False,
+                                                           normal_k=_AS_GIVEN_NORMAL_K), seed=seed)
     pts, nrm = pre.points, pre.normals
     t1 = perf_counter()
-    eps = max(cfg.eps_sigma * pre.noise_sigma, cfg.eps_diag * pre.diag)
-    angle = min(max(cfg.angle_deg, cfg.angle_noise_factor * pre.normal_noise_deg), _MAX_ANGLE_DEG)
+    eps_sigma, eps_diag = cfg.inlier_scale()
+    eps = max(eps_sigma * pre.noise_sigma, eps_diag * pre.diag)
+    angle = min(max(cfg.normal_angle_deg, cfg.angle_noise_factor * pre.normal_noise_deg), _MAX_ANGLE_DEG)
     trusted = not pre.normals_estimated if cfg.trust_normals is None else cfg.trust_normals
-    cfg = replace(cfg, angle_deg=angle, trust_normals=trusted)
+    cfg = replace(cfg, normal_angle_deg=angle, trust_normals=trusted, eps_sigma=eps_sigma, eps_diag=eps_diag,
+                  distance_frac="auto")
     cluster_eps = default_cluster_eps(pts, factor=cfg.cluster_eps_factor)
     detections = detect_shapes(pts, nrm, eps=eps, cluster_eps=cluster_eps, config=cfg, seed=seed)
     if not trusted:

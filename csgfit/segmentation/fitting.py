@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from csgfit.segmentation.shapes import distances, orthonormal_basis
+from csgfit.geometry import circle_fit, orthonormal_basis, smallest_eigvec, sphere_fit
+from csgfit.segmentation.shapes import distances
 
 __all__ = ["algebraic_fit", "least_squares_fit", "model_direction", "with_direction", "snap_direction",
            "arc_span", "cap_spread", "cap_spread_threshold"]
@@ -30,28 +31,23 @@ def algebraic_fit(kind: str, points: np.ndarray, normals: np.ndarray, sign: floa
     if len(points) < 3:
         return None
     if kind == "plane":
-        n = axis if axis is not None else _smallest_eigvec(np.cov(points.T))
+        n = axis if axis is not None else smallest_eigvec(np.cov(points.T))
         n = n * np.sign(normals.mean(0) @ n + 1e-300)
         return np.concatenate([n, [float(np.mean(points @ n))]])
     if kind == "sphere":
-        a = np.c_[points, np.ones(len(points))]
-        sol = np.linalg.lstsq(a, -(points * points).sum(1), rcond=None)[0]
-        c = -0.5 * sol[:3]
-        r2 = c @ c - sol[3]
-        return None if r2 <= 0 else np.concatenate([c, [np.sqrt(r2), sign]])
+        fit = sphere_fit(points)
+        return None if fit is None else np.concatenate([fit[0], [fit[1], sign]])
     if kind == "cylinder":
-        a = axis if axis is not None else _smallest_eigvec(normals.T @ normals)
+        a = axis if axis is not None else smallest_eigvec(normals.T @ normals)
         e1, e2 = orthonormal_basis(a)
-        x, y = points @ e1, points @ e2
-        sol = np.linalg.lstsq(np.c_[x, y, np.ones(len(x))], -(x * x + y * y), rcond=None)[0]
-        cx, cy = -0.5 * sol[0], -0.5 * sol[1]
-        r2 = cx * cx + cy * cy - sol[2]
-        if r2 <= 0:
+        fit = circle_fit(points @ e1, points @ e2)
+        if fit is None:
             return None
+        cx, cy, r = fit
         centre = cx * e1 + cy * e2 + np.mean(points @ a) * a
-        return np.concatenate([a, centre, [np.sqrt(r2), sign]])
+        return np.concatenate([a, centre, [r, sign]])
     # cone: all normals make the same angle with the axis, so the normal tips lie on a plane
-    a = axis if axis is not None else _smallest_eigvec(np.cov(normals.T))
+    a = axis if axis is not None else smallest_eigvec(np.cov(normals.T))
     m = normals.T @ normals
     if np.linalg.cond(m) > 1e8:
         return None
@@ -196,6 +192,3 @@ def cap_spread_threshold(min_cap_deg: float) -> float:
     mean_sin2 = ((1 - c) - (1 - c ** 3) / 3) / (1 - c)
     return float(mean_sin2 / 2.0)
 
-
-def _smallest_eigvec(m: np.ndarray) -> np.ndarray:
-    return np.linalg.eigh(m)[1][:, 0]

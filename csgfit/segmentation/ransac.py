@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from csgfit._blas import single_threaded_blas
+from regpn.threads import thread_limit
 from csgfit.segmentation.clustering import dbscan_clusters
 from csgfit.segmentation.config import SegmentationConfig
 from csgfit.segmentation.fitting import (algebraic_fit, arc_span, cap_spread, cap_spread_threshold,
@@ -73,7 +73,7 @@ def detect_shapes(points: np.ndarray, normals: np.ndarray, *, eps: float, cluste
     Shapes:
         points (N, 3), normals (N, 3) -> [Detection(indices (K_i,)), ...]
     """
-    with single_threaded_blas():  # small products, many times: see csgfit._blas
+    with thread_limit(1, openmp=False, torch=False):  # small products, many times: see regpn.threads
         return _Detector(points, normals, eps, cluster_eps, config or SegmentationConfig(), seed).run()
 
 
@@ -118,7 +118,7 @@ class _Detector:
         self.eps, self.cluster_eps, self.cfg = float(eps), float(cluster_eps), config
         self.rng = np.random.default_rng(seed)
         self.seed = seed
-        self.cos = np.cos(np.radians(config.angle_deg))
+        self.cos = np.cos(np.radians(config.normal_angle_deg))
         self.diag = float(np.linalg.norm(self.p.max(0) - self.p.min(0)))
         self.free = np.ones(len(self.p), bool)
         self.owner = np.full(len(self.p), -1, dtype=np.int64)
@@ -127,7 +127,7 @@ class _Detector:
         self._assigned = np.zeros(0, dtype=np.int64)
         # a band eps wide collects points by chance in proportion to eps: noisy scans need more support
         widening = max(1.0, self.eps / max(config.eps_diag * self.diag, 1e-12))
-        self.min_support = max(config.min_support_points,
+        self.min_support = max(config.min_points,
                                int(config.min_support_frac * len(self.p) * widening))
         self.min_piece = max(config.cluster_min_points, int(config.min_piece_frac * self.min_support))
         self.dominant: list[np.ndarray] = []
@@ -184,7 +184,7 @@ class _Detector:
         partners = self._partner_sampler(rem)
         cands: list[_Candidate] = []
         unexplored = 0.0
-        for kind in self.cfg.kinds:
+        for kind in self.cfg.shapes:
             models = self._hypotheses(kind, rem, partners)
             if len(models) == 0:
                 continue
@@ -203,7 +203,7 @@ class _Detector:
         return [cands[i] for k, i in enumerate(order) if k == 0 or cands[i].score >= unexplored]
 
     def _hypotheses(self, kind: str, rem: np.ndarray, partners) -> np.ndarray:
-        h = self.cfg.n_hypotheses
+        h = self.cfg.hypotheses
         first = self.rng.integers(0, len(rem), h)
         if kind == "plane":
             i = rem[first]
@@ -328,7 +328,7 @@ class _Detector:
 
     def _snapped(self, kind: str, model: np.ndarray, inl: np.ndarray, rem: np.ndarray):
         direction = model_direction(kind, model)
-        target = None if direction is None else snap_direction(direction, self.dominant, self.cfg.snap_deg)
+        target = None if direction is None else snap_direction(direction, self.dominant, self.cfg.snap_axes_deg)
         if target is None or len(inl) < 3:
             return model, inl
         snapped = with_direction(kind, model, target)

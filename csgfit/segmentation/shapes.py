@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from csgfit.geometry import orthonormal_basis
+
 __all__ = ["PlaneFit", "CylinderFit", "SphereFit", "ConeFit", "FreeFit", "KINDS", "WIDTH",
            "distances_and_alignment", "distances", "flipped", "plane_from_point_normal", "cylinder_from_two",
            "cylinder_from_three", "sphere_from_two", "cone_from_three"]
@@ -286,19 +288,6 @@ def cone_from_three(p1, n1, p2, n2, p3, n3, min_det: float = 1e-3):
     valid &= (side == side[:, :1]).all(axis=1) & (h > 0).all(axis=1) & (sin_a > 0) & (sin_a < 1)
     half = np.arcsin(np.clip(sin_a, 0.0, 1.0))
     return np.concatenate([apex, a, half[:, None], sign[:, None]], axis=1), valid
-
-
-def orthonormal_basis(axis: np.ndarray):
-    """Two unit vectors completing each axis to a right-handed orthonormal frame.
-
-    Shapes:
-        axis (..., 3) -> e1 (..., 3), e2 (..., 3)
-    """
-    axis = np.asarray(axis, dtype=np.float64)
-    helper = np.where((np.abs(axis[..., :1]) < 0.9), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, np.cross(axis, e1)
 
 
 def _circumcircle(xy: np.ndarray):

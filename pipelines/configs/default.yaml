@@ -5,7 +5,7 @@
 # the schema's defaults. `*_frac` distances are fractions of the cloud's bounding-box diagonal;
 # "auto" lets the stage estimate the value from the data (e.g. 3 sigma of the noise).
 name: default
-version: 1
+version: 2
 description: Voxel down-sampling, cylinder-first RANSAC + DBSCAN, regressor + refinement, greedy tree.
 
 preprocess:
@@ -20,25 +20,23 @@ segmentation:
   stage: ransac_dbscan
   shapes: [cylinder, plane, sphere]   # tried in this order: cylinders before planes (CSG_NOTES lesson 3)
   distance_frac: auto       # RANSAC inlier distance; auto = 3 sigma of the estimated noise
-  min_points: 100           # smallest segment kept
+  min_points: 50            # fewest inliers of a detected shape (and at least 0.25 % of the points)
   max_shapes: 30            # most shapes extracted
-  iterations: 1000          # RANSAC iterations per shape
-  normal_angle_deg: 20.0    # an inlier's normal must agree within this angle
-  cluster_eps_frac: 0.02    # DBSCAN radius that splits one shape's inliers into connected parts
+  hypotheses: 200           # RANSAC hypotheses per shape kind and round
+  normal_angle_deg: 20.0    # an inlier's normal must agree within this angle (grown with the normals' noise)
+  cluster_eps_factor: 2.0   # DBSCAN radius splitting a shape's inliers into connected parts, in sample spacings
   min_arc_deg: 72.0         # a cylinder's normals must cover at least this arc ...
   min_arc_fill: 0.7         # ... and fill 70 % of it (else box edges pass as cylinders)
   snap_axes_deg: 6.0        # snap axes to the dominant directions within this angle
 
 fit:
   stage: regpn_refine
-  weights: default          # regressor checkpoint: "default" (shipped) or a path to a .pt file
+  weights: default          # regressor checkpoint: "default" (shipped), a shipped name or a path to a .pt file
   n_points: 512             # points per cluster fed to the regressor (farthest-point resampling)
   multi_start: [regressor, rounded_box, box, cylinder]   # refinement starts; the best fit wins (the
                             # rounded box beside the regressor: benchmarks/results/cluster_starts.md)
   refine_steps: 60          # refinement iterations per start (0 = regressor output only)
-  refine_method: least_squares   # least_squares (radial residual) or adam (autograd)
   exponent_max: 100.0       # bound on every exponent n: unbounded n runs off (CSG_NOTES lesson 5)
-  fix_cylinder_spin: true   # freeze a cylinder's free spin about its axis
 
 assemble:
   stage: greedy_labelled
@@ -46,7 +44,8 @@ assemble:
   n_volume_samples: 20000   # uniform samples in the box labelled by a vote of nearby normals
   max_primitives: 16        # largest tree
   size_penalty: 0.001       # objective cost per primitive (fewer primitives at equal fit)
-  min_gain: 0.0001          # stop when a step improves the objective by less than this
+  min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
+                            # surface samples' weight); 0: any gain
 
 output:
   mesh_resolution: [128, 64]   # [n_theta, n_phi] per primitive; n_theta % 8 == 0, n_phi % 4 == 0

@@ -1,7 +1,7 @@
 # csgfit pipeline "fast": a quick look in a few seconds (fewer points, one start, short refinement).
 # Keys as in default.yaml (documented in pipelines/schema.py); omitted keys take the schema defaults.
 name: fast
-version: 1
+version: 2
 description: Quick preview - 8k points, regressor start only, 15 refinement steps, coarse mesh.
 
 preprocess:
@@ -15,7 +15,7 @@ segmentation:
   shapes: [cylinder, plane]   # no spheres
   min_points: 80
   max_shapes: 15
-  iterations: 300           # fewer RANSAC iterations per shape
+  hypotheses: 60            # fewer RANSAC hypotheses per round
 
 fit:
   stage: regpn_refine

@@ -2,7 +2,7 @@
 # noisy, with outliers and faceted cylinders; spends more time on segmentation and tree search.
 # Keys as in default.yaml (documented in pipelines/schema.py); omitted keys take the schema defaults.
 name: industrial
-version: 1
+version: 2
 description: Real scans of machined parts - outlier removal, strict cylinder checks, beam-search tree.
 
 preprocess:
@@ -19,9 +19,8 @@ segmentation:
   distance_frac: auto
   min_points: 150
   max_shapes: 60            # parts with many holes
-  iterations: 2000
+  hypotheses: 400
   normal_angle_deg: 25.0    # tolerate noisy normals
-  cluster_eps_frac: 0.015
   min_arc_deg: 90.0         # faceted CAD cylinders: demand a wider gap-free arc
   min_arc_fill: 0.75
   snap_axes_deg: 6.0
@@ -32,9 +31,7 @@ fit:
   n_points: 512
   multi_start: [regressor, box, cylinder, rounded_box]
   refine_steps: 120
-  refine_method: least_squares
   exponent_max: 100.0
-  fix_cylinder_spin: true
 
 assemble:
   stage: beam_labelled      # beam search with reordering instead of a greedy list (CSG_NOTES lesson 2)

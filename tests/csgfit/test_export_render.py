@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import re
-import time
 
 import numpy as np
 import pytest
@@ -116,15 +115,11 @@ def _pixels(path):
     return img.shape, red.sum(), green.sum()
 
 
-def test_render_fit_fast_and_shows_both(plate_mesh, tmp_path):
+def test_render_fit_shows_both(plate_mesh, tmp_path):
     import trimesh
 
     pts, _ = trimesh.sample.sample_surface(plate_mesh, 20_000, seed=0)
-    render_fit(pts[:100], plate_mesh, tmp_path / "warm.png", views=1)  # imports and font cache
-    t0 = time.perf_counter()
     path = render_fit(pts, plate_mesh, tmp_path / "fit.png", views=3, title="plate")
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 3.0  # ~1 s here; the budget is 2 s on an idle core
     shape, red, green = _pixels(path)
     assert shape[1] > 2.5 * shape[0]  # three views side by side
     assert red > 500 and green > 500

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +13,10 @@ from scipy.spatial import cKDTree
 from csgfit.exceptions import InvalidCloudError, ParameterError
 from csgfit.segmentation import (SegmentationConfig, SegmentationError, dbscan_clusters, knn_spacing,
                                  preprocess, segment)
-from csgfit.segmentation.normals import inward_patches
+from csgfit.preprocess import PreprocessConfig
+from csgfit.preprocess.normals import inward_patches
 
-BENCH = Path("/work/shared/benchmarks/inversecsg")
+BENCH = Path(__file__).resolve().parents[3] / "shared" / "benchmarks" / "inversecsg"  # ../shared beside the repo
 N_POINTS = 10000
 
 
@@ -193,7 +193,7 @@ def test_left_over_points_become_free_segments():
     blob.apply_translation([9.0, 0.0, 0.0])
     p1, n1 = _scan(_box(), n=9000)
     p2, n2 = _scan(blob, n=1000, seed=1)
-    seg = segment(np.r_[p1, p2], np.r_[n1, n2], config=SegmentationConfig(kinds=("plane",)))
+    seg = segment(np.r_[p1, p2], np.r_[n1, n2], config=SegmentationConfig(shapes=("plane",)))
     free = [s for s in seg.segments if s.kind == "free"]
     assert seg.counts() == {"plane": 6, "free": 1}
     assert all(s.params.bbox_min[0] > 7.5 for s in free)
@@ -201,28 +201,29 @@ def test_left_over_points_become_free_segments():
 
 
 def test_invalid_input_raises_typed_errors():
-    with pytest.raises(SegmentationError, match="points") as err:
+    # the one cloud validator (csgfit.validation.check_cloud) guards the preprocessing too
+    cloud = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(InvalidCloudError, match="points") as err:
         segment(np.zeros((100, 2)))
-    assert isinstance(err.value, InvalidCloudError) and err.value.exit_code == 3
-    with pytest.raises(SegmentationError, match="normals"):
-        segment(np.zeros((100, 3)), np.zeros((99, 3)))
-    with pytest.raises(SegmentationError, match="not finite"):
-        segment(np.full((100, 3), np.nan))
-    with pytest.raises(SegmentationError, match="kinds") as err:
-        SegmentationConfig(kinds=("torus",))
+    assert err.value.exit_code == 3
+    with pytest.raises(InvalidCloudError, match="normals"):
+        segment(cloud, np.zeros((99, 3)))
+    with pytest.raises(InvalidCloudError, match="NaN|Inf|finite"):
+        segment(np.r_[cloud, np.full((1, 3), np.nan)])
+    with pytest.raises(SegmentationError, match="shapes") as err:
+        SegmentationConfig(shapes=("torus",))
     assert isinstance(err.value, ParameterError) and err.value.exit_code == 4
-    with pytest.raises(ParameterError, match="angle_deg"):
-        SegmentationConfig(angle_deg=95.0)
+    with pytest.raises(ParameterError, match="normal_angle_deg"):
+        SegmentationConfig(normal_angle_deg=95.0)
 
 
 # ------------------------------------------------------------------------------------ preprocessing
-def test_preprocess_million_points_is_fast_and_near_target():
+def test_preprocess_million_points_comes_near_the_target():
+    # its speed is measured by benchmarks/speed.py, not asserted here
     points, normals = _scan(_box(), n=1_000_000)
-    start = time.perf_counter()
-    pre = preprocess(points, normals, target_points=20000)
-    elapsed = time.perf_counter() - start
+    pre = preprocess(points, normals, PreprocessConfig(target_points=20000))
     assert 0.85 * 20000 <= len(pre.points) <= 1.05 * 20000
-    assert pre.voxel_size > 0 and elapsed < 6.0
+    assert pre.voxel_size > 0
     assert np.allclose(np.linalg.norm(pre.normals, axis=1), 1.0)
     assert pre.kept_index.shape == (len(pre.points),) and pre.input_map.shape == (len(points),)
     # each output point is the mean of its voxel: close to its representative input point
@@ -232,7 +233,7 @@ def test_preprocess_million_points_is_fast_and_near_target():
 def test_preprocess_never_upsamples_and_removes_outliers():
     points, normals = _scan(_box(), n=5000)
     far = np.random.default_rng(0).uniform(-40, 40, (50, 3))
-    pre = preprocess(np.r_[points, far], np.r_[normals, normals[:50]], target_points=20000)
+    pre = preprocess(np.r_[points, far], np.r_[normals, normals[:50]], PreprocessConfig(target_points=20000))
     assert pre.voxel_size == 0.0
     assert len(pre.points) <= 5050 and np.all(pre.input_map[5000:] == -1)
     assert pre.noise_sigma < 1e-3 and pre.normal_noise_deg < 1.0

@@ -22,7 +22,7 @@ def test_builtins_load_and_round_trip():
     for name in available():
         cfg = load(name)
         assert isinstance(cfg, PipelineConfig) and cfg.name == name and cfg.source == f"builtin:{name}"
-        assert cfg.version == 1 and cfg.description
+        assert cfg.version == 2 and cfg.description
         assert list(cfg.stages()) == list(SECTIONS[:-1])
         for section, stage in cfg.stages().items():
             assert stage.stage in STAGES[section]
@@ -96,7 +96,7 @@ def test_overrides():
     ({"segmentation.min_arc_fill": 1.5}, ["segmentation.min_arc_fill", "[0, 1]"]),
     ({"nosuch.key": 1}, ["'nosuch.key'"]),
     ({"colour": "red"}, ["'colour'"]),
-    ({"version": 2}, ["version"]),
+    ({"version": 3}, ["version"]),
 ])
 def test_invalid_values_name_the_key(override, words):
     with pytest.raises(PipelineError) as info:
@@ -135,6 +135,35 @@ def test_user_file_fills_defaults(tmp_path):
     assert cfg.fit["multi_start"] == ("box", "cylinder", "sphere")
     assert cfg.preprocess == load("default").preprocess
     assert load(str(path)) == cfg
+
+
+def test_version_1_files_load_with_the_removed_keys_dropped(tmp_path):
+    path = tmp_path / "old.yaml"
+    path.write_text("version: 1\nsegmentation:\n  iterations: 300\n  cluster_eps_frac: 0.02\n"
+                    "fit:\n  refine_method: adam\n  fix_cylinder_spin: true\n  refine_steps: 7\n"
+                    "assemble:\n  min_gain: 0.0001\n")
+    with pytest.warns(UserWarning) as caught:
+        cfg = load(path)
+    msg = str(caught[0].message)
+    assert "\n" not in msg and "version 1" in msg
+    for key in ("segmentation.cluster_eps_frac", "fit.refine_method", "fit.fix_cylinder_spin", "assemble.min_gain"):
+        assert key in msg
+    assert cfg.version == 2 and cfg.segmentation["hypotheses"] == 60  # max(32, 300 // 5): what version 1 ran
+    assert cfg.fit["refine_steps"] == 7 and cfg.assemble["min_gain"] == 0.0
+    with pytest.raises(PipelineError, match="refine_method"):  # a version-2 file may not use them
+        from_dict({"version": 2, "fit": {"refine_method": "adam"}})
+
+
+def test_defaults_are_the_schema_defaults():
+    from pipelines.schema import defaults
+
+    for section, stages in STAGES.items():
+        for stage, spec in stages.items():
+            d = defaults(section, stage)
+            assert set(d) == set(spec)
+            assert from_dict({section: {"stage": stage}}).stages()[section].params.to_dict() == \
+                {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+    assert set(defaults("output")) == set(OUTPUT)
 
 
 def test_imports_nothing_of_ours():

@@ -18,6 +18,7 @@ import numpy as np
 from regpn import supershape as ss
 from regpn.params import TEMPLATES
 
+from ..geometry import axis_from_normals, circle_fit
 from .normalize import normalize_cluster, resample
 
 __all__ = ["FitResult", "Start", "fit_primitive", "fit_starts", "refine", "radial_residual"]
@@ -55,7 +56,7 @@ class FitResult:
 
 def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
                   noise: float | None = None, max_points: int = 1024, max_nfev: int | None = None,
-                  exponent_max: float = 100.0, name: str = "") -> FitResult:
+                  exponent_max: float = 100.0, regressor_points: int = 512, name: str = "") -> FitResult:
     """Fit the best single primitive to a cluster.
 
     Parameters
@@ -73,6 +74,7 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     max_points : points used for the refinement (farthest point sampled); the stats use all.
     max_nfev : refinement budget per start (default: per kind, 30 to 200 evaluations).
     exponent_max : upper bound of the free exponents (lower bound 0.5).
+    regressor_points : points fed to the regressor (farthest point resampled; the model was trained on 512).
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
@@ -82,7 +84,8 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     diag = float(np.linalg.norm(p.max(0) - p.min(0))) or 1.0
     sigma = float(noise) if noise else 2e-3 * diag
     fit_pts = resample(p, max_points, seed) if len(p) > max_points else p
-    starts = fit_starts(p, normals, hint=hint, kinds=kinds, regressor=regressor, seed=seed)
+    starts = fit_starts(p, normals, hint=hint, kinds=kinds, regressor=regressor, seed=seed,
+                        regressor_points=regressor_points)
     best, total = None, 0
     for start in starts:
         res = refine(fit_pts, start, f_scale=max(sigma, 1e-4 * diag), max_nfev=max_nfev,
@@ -100,7 +103,8 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
                      rmse=rmse, evaluations=total)
 
 
-def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0) -> list[Start]:
+def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
+               regressor_points: int = 512) -> list[Start]:
     """Initial guesses for a cluster (see :func:`fit_primitive`), in a fixed order.
 
     Shapes: points (N, 3) -> list of Start
@@ -142,7 +146,7 @@ def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto",
     if "supershape" in kinds or "regressor" in kinds:
         # the regressor sees the cluster in the templates' frame (PCA axes, per-axis extent 1): a box or a
         # rounded block then looks like the canonical supershape it was trained on, not a stretched one
-        pred = _regress(p, norm, regressor, seed)
+        pred = _regress(p, norm, regressor, seed, regressor_points)
         if pred is not None:
             starts.append(Start("supershape", pred, R, c, s, "regressor"))
         elif not templates:
@@ -157,11 +161,15 @@ def refine(points, start: Start, *, f_scale: float, max_nfev: int | None = None,
     about it), log radius, log half-height. Sphere: centre, log radius. Supershape: box's pose plus the
     six log exponents (m, M, a, b fixed), bounded to [0.5, 100].
 
+    ``max_nfev=0`` returns the start unrefined (with its cost); None: a budget per kind (30 to 200).
+
     Shapes: points (N, 3) -> (Start, float, int)
     """
     from scipy.optimize import least_squares
 
     p = np.asarray(points, dtype=np.float64)
+    if max_nfev == 0:
+        return start, _robust_cost(radial_residual(p, start), f_scale), 0
     x0, lo, hi, unpack = _parametrize(start, exponent_max)
     budget = max_nfev or {"box": 60, "cylinder": 60, "sphere": 30}.get(start.kind, 200)
 
@@ -186,9 +194,14 @@ def refine(points, start: Start, *, f_scale: float, max_nfev: int | None = None,
             # keep the start as it was, so it simply loses to the others instead of failing the fit
             fitted = start
         r = radial_residual(p, fitted)
-    r = np.where(np.isfinite(r), r, 1e30)
-    cost = float(np.sqrt(np.mean(np.minimum(r ** 2, (10 * f_scale) ** 2))))
-    return fitted, cost, int(res.nfev)
+    return fitted, _robust_cost(r, f_scale), int(res.nfev)
+
+
+def _robust_cost(r: np.ndarray, f_scale: float) -> float:
+    """RMS of the residuals clipped at 10 f_scale (a start that wandered off loses, it does not overflow)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        r = np.where(np.isfinite(r), r, 1e30)
+        return float(np.sqrt(np.mean(np.minimum(r ** 2, (10 * f_scale) ** 2))))
 
 
 def radial_residual(points, prim: Start) -> np.ndarray:
@@ -208,7 +221,7 @@ def radial_residual(points, prim: Start) -> np.ndarray:
 
 def to_primitive(fit: Start, name: str = ""):
     """Build a :class:`csgfit.primitives.Primitive` from a fitted start."""
-    from .primitives import Primitive, quaternion_from_matrix
+    from ..primitives import Primitive, quaternion_from_matrix
 
     quat = np.asarray(quaternion_from_matrix(_proper(fit.rotation)), dtype=np.float64)
     return Primitive(shape=np.asarray(fit.shape, float).copy(), translation=np.asarray(fit.translation, float).copy(),
@@ -286,32 +299,15 @@ def _cylinder_start(points, axis, source: str) -> Start:
     y = np.cross(z, x)
     R = np.stack([x, y, z], 1)
     q = points @ R
-    cx, cy, r = circle_fit(q[:, 0], q[:, 1])
+    cx, cy, r = circle_fit(q[:, 0], q[:, 1], fallback=True)
     zlo, zhi = float(q[:, 2].min()), float(q[:, 2].max())
     centre = R @ np.array([cx, cy, 0.5 * (zlo + zhi)])
     return Start("cylinder", CYLINDER_SHAPE, R, centre, np.array([r, r, max(0.5 * (zhi - zlo), 1e-9)]), source)
 
 
-def circle_fit(x, y):
-    """Algebraic (Kasa) circle fit; falls back to the centroid and mean radius when degenerate."""
-    A = np.stack([x, y, np.ones_like(x)], 1)
-    b = x ** 2 + y ** 2
-    try:
-        sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-        cx, cy = sol[0] / 2, sol[1] / 2
-        r2 = sol[2] + cx ** 2 + cy ** 2
-        if r2 > 0 and np.isfinite(r2):
-            return float(cx), float(cy), float(np.sqrt(r2))
-    except np.linalg.LinAlgError:  # pragma: no cover
-        pass
-    cx, cy = float(np.mean(x)), float(np.mean(y))
-    return cx, cy, float(np.mean(np.hypot(x - cx, y - cy))) or 1e-6
-
-
 def _axis_from_normals(normals):
-    """Cylinder axis = the direction the normals avoid (smallest eigenvector of their scatter)."""
-    w, v = np.linalg.eigh(normals.T @ normals)
-    ax = v[:, 0]
+    """Cylinder axis from the normals, its largest component made positive (a reproducible sign)."""
+    ax = axis_from_normals(normals)
     return ax * (np.sign(ax[np.argmax(np.abs(ax))]) or 1.0)
 
 
@@ -352,10 +348,6 @@ def _param(params, *names):
     return None
 
 
-#: torch thread count for the regressor, set by ``csgfit.api.fit_primitives(threads=...)`` during a call
-TORCH_THREADS: list = [None]
-
-
 @functools.lru_cache(maxsize=4)
 def load_regressor(weights: str = "default"):
     """The regressor a pipeline's ``fit.weights`` names: "default" (the shipped weights; None when they are
@@ -366,7 +358,7 @@ def load_regressor(weights: str = "default"):
     import regpn
     from regpn.predict import Regressor
 
-    from .exceptions import ConfigError
+    from ..exceptions import ConfigError
 
     path = Path(str(weights)).expanduser()
     try:
@@ -388,23 +380,14 @@ def _default_regressor():
         return None
 
 
-def _limit_torch_threads():
-    import sys
-
-    torch = sys.modules.get("torch")
-    if torch is not None and TORCH_THREADS[0] is not None and torch.get_num_threads() != TORCH_THREADS[0]:
-        torch.set_num_threads(int(TORCH_THREADS[0]))
-
-
-def _regress(points, norm, regressor, seed):
+def _regress(points, norm, regressor, seed, n_points):
     """The regressor's parameters for the normalized cluster, refined in its frame (top-3 x 3 (m, M)
     pairs, the posterior's pick; ~10 ms a cluster) when the regressor supports ``refine``."""
     model = _default_regressor() if regressor == "auto" else regressor
     if model is None:
         return None
-    _limit_torch_threads()
     try:
-        cloud = resample(norm.points_local, 512, seed)[None].astype(np.float32)
+        cloud = resample(norm.points_local, n_points, seed)[None].astype(np.float32)
         try:
             out = model.predict(cloud, refine=True)
         except TypeError:  # a plain predict(clouds) regressor
@@ -420,7 +403,7 @@ def _regress(points, norm, regressor, seed):
 
 def _fit_stats(points: int, rmse: float, coverage: float):
     try:
-        from .csg.tree import FitStats
+        from ..csg.tree import FitStats
     except ImportError:  # pragma: no cover - tree module not available
         return {"points": points, "rmse": rmse, "coverage": coverage}
     return FitStats(points=points, rmse=rmse, coverage=coverage)

@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .solids import box_candidate, merge_offsets, open_cavity
+from .surfaces import ALIGN_COS
+
 __all__ = ["cell_boxes", "maximal_boxes"]
 
 
@@ -17,8 +20,6 @@ def cell_boxes(P, Nn, planes, F, fi, tol, margin, max_cells: int = 40000, max_bo
 
     Shapes: P (N, 3), Nn (N, 3) -> list of Candidate (empty when the grid has more than ``max_cells``)
     """
-    from .candidates import _ALIGN_COS, _box, _merge_sorted, _open_cavity
-
     Q = P @ F
     bb_lo, bb_hi = Q.min(0), Q.max(0)
     offs, faces = [], []
@@ -26,10 +27,10 @@ def cell_boxes(P, Nn, planes, F, fi, tol, margin, max_cells: int = 40000, max_bo
         v = [bb_lo[k], bb_hi[k]]
         for pl in planes:
             c = pl.normal @ F
-            if abs(c[k]) >= _ALIGN_COS:
+            if abs(c[k]) >= ALIGN_COS:
                 v.append(float(np.median(Q[pl.indices, k])))
                 faces.append((k, int(np.sign(c[k])), v[-1]))
-        offs.append(_merge_sorted(np.array(v), tol))
+        offs.append(merge_offsets(np.array(v), tol))
     shape = tuple(len(o) - 1 for o in offs)
     if min(shape) < 1 or int(np.prod(shape)) > max_cells or int(np.prod(shape)) < 2:
         return []
@@ -46,9 +47,9 @@ def cell_boxes(P, Nn, planes, F, fi, tol, margin, max_cells: int = 40000, max_bo
             lo = np.array([offs[0][i0], offs[1][j0], offs[2][k0]])
             hi = np.array([offs[0][i1], offs[1][j1], offs[2][k1]])
             if role < 0:
-                lo, hi = _open_cavity(lo, hi, bb_lo, bb_hi, faces, tol, margin)
+                lo, hi = open_cavity(lo, hi, bb_lo, bb_hi, faces, tol, margin)
             if np.all(hi - lo > 2 * tol):
-                out.append(_box(F, fi, lo, hi, role, "cells"))
+                out.append(box_candidate(F, fi, lo, hi, role, "cells"))
     return out
 
 

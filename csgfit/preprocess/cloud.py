@@ -10,10 +10,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from csgfit.segmentation.errors import SegmentationInputError
-from csgfit.segmentation.normals import estimate_normals, local_planes
+from pipelines.schema import defaults
 
-__all__ = ["Preprocessed", "preprocess", "check_points"]
+from csgfit.exceptions import InvalidCloudError
+from csgfit.validation import check_cloud
+from csgfit.preprocess.normals import estimate_normals, local_planes
+
+__all__ = ["PreprocessConfig", "Preprocessed", "preprocess"]
+
+_D = defaults("preprocess", "open3d_voxel")
 
 _MIN_POINTS = 10
 _BISECTION_STEPS = 8
@@ -67,8 +72,28 @@ class Preprocessed:
     normals_estimated: bool
 
 
-def preprocess(points, normals=None, *, target_points: int = 20000, outlier_nb: int = 20,
-               outlier_std: float = 2.5, normal_k: int = 20, seed: int = 0) -> Preprocessed:
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Settings of :func:`preprocess`: the pipeline's ``preprocess`` keys (stage ``open3d_voxel``), defaults
+    from the schema.
+
+    target_points
+        About how many points to keep. The voxel size is found by log-log secant steps on the open3d voxel
+        count; clouds with at most ``target_points`` points are never re-sampled. ``<= 0`` disables.
+    remove_outliers, outlier_neighbors, outlier_std
+        open3d statistical outlier removal (on or off, neighbours, std ratio).
+    normal_k
+        Neighbours for normal estimation and orientation (grown with the noise), and the first noise pass.
+    """
+
+    target_points: int = _D["target_points"]
+    normal_k: int = _D["normal_k"]
+    remove_outliers: bool = _D["remove_outliers"]
+    outlier_neighbors: int = _D["outlier_neighbors"]
+    outlier_std: float = _D["outlier_std"]
+
+
+def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, seed: int = 0) -> Preprocessed:
     """Down-sample, remove outliers, and give every point a unit outward normal.
 
     Parameters
@@ -77,16 +102,11 @@ def preprocess(points, normals=None, *, target_points: int = 20000, outlier_nb: 
         Scan points.
     normals : array_like, optional
         Scan normals (any length, outward). Kept (averaged per voxel, then normalised) when given;
-        otherwise estimated (:func:`csgfit.segmentation.normals.estimate_normals`: k-NN PCA over a
+        otherwise estimated (:func:`csgfit.preprocess.normals.estimate_normals`: k-NN PCA over a
         noise-adapted neighbourhood, crease sharpening, minimum-spanning-tree orientation, each connected
         piece flipped to positive signed volume ``sum((p - c) . n)``).
-    target_points : int
-        About how many points to keep. The voxel size is found by log-log secant steps on the open3d voxel
-        count; clouds with at most ``target_points`` points are never re-sampled. ``<= 0`` disables.
-    outlier_nb, outlier_std : int, float
-        open3d statistical outlier removal: neighbours and std ratio. ``outlier_nb <= 0`` disables.
-    normal_k : int
-        Neighbours for normal estimation and orientation (grown with the noise), and the first noise pass.
+    config : PreprocessConfig, optional
+        Default: the schema's defaults.
     seed : int
         Accepted for the stage signature; every step here is deterministic.
 
@@ -98,7 +118,11 @@ def preprocess(points, normals=None, *, target_points: int = 20000, outlier_nb: 
         points (M, 3), normals (M, 3) or None -> Preprocessed with N <= M points
     """
     del seed  # deterministic procedure; kept so every stage has the same signature
-    pts, nrm = check_points(points, normals)
+    cfg = config or PreprocessConfig()
+    target_points, normal_k = cfg.target_points, cfg.normal_k
+    outlier_nb = cfg.outlier_neighbors if cfg.remove_outliers else 0
+    pts, nrm = check_cloud(points, normals, min_points=_MIN_POINTS, name="points")
+    pts, nrm = pts.copy(), None if nrm is None else nrm.copy()
     m = len(pts)
     voxel = 0.0
     if 0 < target_points < m:
@@ -109,15 +133,15 @@ def preprocess(points, normals=None, *, target_points: int = 20000, outlier_nb: 
         input_map = np.arange(m, dtype=np.int64)
 
     if outlier_nb > 0 and len(pts) > outlier_nb + 1:
-        keep = _statistical_inliers(pts, outlier_nb, outlier_std)
+        keep = _statistical_inliers(pts, outlier_nb, cfg.outlier_std)
         new_id = np.full(len(pts), -1, dtype=np.int64)
         new_id[keep] = np.arange(len(keep))
         input_map = np.where(input_map >= 0, new_id[np.maximum(input_map, 0)], -1)
         pts, kept = pts[keep], kept[keep]
         nrm = None if nrm is None else nrm[keep]
     if len(pts) < _MIN_POINTS:
-        raise SegmentationInputError(f"preprocess: only {len(pts)} points left after outlier removal; "
-                                     f"expected at least {_MIN_POINTS}")
+        raise InvalidCloudError(f"preprocess: only {len(pts)} points left after outlier removal; "
+                                f"expected at least {_MIN_POINTS}")
 
     k = int(min(max(normal_k, 4), len(pts) - 1))
     tree = cKDTree(pts)
@@ -142,29 +166,6 @@ def preprocess(points, normals=None, *, target_points: int = 20000, outlier_nb: 
         voxel_size=float(voxel), noise_sigma=noise, normal_noise_deg=_normal_noise_deg(nrm, nbr),
         spacing=spacing, kept_index=_frozen(kept.astype(np.int64)),
         input_map=_frozen(input_map.astype(np.int64)), normals_estimated=bool(estimated))
-
-
-def check_points(points, normals=None) -> tuple[np.ndarray, np.ndarray | None]:
-    """Validate a cloud: finite (M, 3) float points and, if given, finite (M, 3) normals.
-
-    Shapes:
-        points (M, 3), normals (M, 3) or None -> float64 copies
-    """
-    pts = np.array(points, dtype=np.float64, copy=True)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise SegmentationInputError(f"points: expected shape (M, 3), got {pts.shape}")
-    if len(pts) < _MIN_POINTS:
-        raise SegmentationInputError(f"points: expected at least {_MIN_POINTS} points, got {len(pts)}")
-    if not np.isfinite(pts).all():
-        raise SegmentationInputError(f"points: {int((~np.isfinite(pts)).any(1).sum())} rows are not finite")
-    if normals is None:
-        return pts, None
-    nrm = np.array(normals, dtype=np.float64, copy=True)
-    if nrm.shape != pts.shape:
-        raise SegmentationInputError(f"normals: expected shape {pts.shape} like the points, got {nrm.shape}")
-    if not np.isfinite(nrm).all():
-        raise SegmentationInputError(f"normals: {int((~np.isfinite(nrm)).any(1).sum())} rows are not finite")
-    return pts, nrm
 
 
 # ----------------------------------------------------------------------------------------------- helpers

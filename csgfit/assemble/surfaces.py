@@ -11,14 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..fit import circle_fit
+from ..geometry import axis_from_normals, circle_fit, frame_from_two, orthonormal_basis, sphere_fit
 
 __all__ = ["Surfaces", "PlaneSurface", "CylinderSurface", "SphereSurface", "surfaces_from_segments",
            "dominant_frames", "ALIGN_COS"]
 
 ALIGN_COS = np.cos(np.radians(6.0))
 _ORTHO_SIN = np.sin(np.radians(6.0))
-_ALIGN_COS = ALIGN_COS
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,13 +77,10 @@ def surfaces_from_segments(points, normals, segments) -> Surfaces:
         elif seg.kind == "cylinder":
             axis = getattr(seg.params, "axis", None)
             if axis is None:
-                w, v = np.linalg.eigh(n.T @ n)
-                axis = v[:, 0]
+                axis = axis_from_normals(n)
             axis = np.asarray(axis, float) / np.linalg.norm(axis)
-            x = np.cross(axis, [1.0, 0, 0] if abs(axis[0]) < 0.9 else [0, 1.0, 0])
-            x /= np.linalg.norm(x)
-            y = np.cross(axis, x)
-            cx, cy, r = circle_fit(p @ x, p @ y)
+            x, y = orthonormal_basis(axis)
+            cx, cy, r = circle_fit(p @ x, p @ y, fallback=True)
             t = p @ axis
             mid = 0.5 * (t.min() + t.max())
             centre = cx * x + cy * y + mid * axis
@@ -93,14 +89,12 @@ def surfaces_from_segments(points, normals, segments) -> Surfaces:
             cyls.append(CylinderSurface(axis, centre, float(r), float(t.min() - mid), float(t.max() - mid),
                                         outward, idx))
         elif seg.kind == "sphere":
-            A = np.c_[2 * p, np.ones(len(p))]
-            sol, *_ = np.linalg.lstsq(A, np.sum(p ** 2, 1), rcond=None)
-            c = sol[:3]
-            r2 = sol[3] + c @ c
-            if not np.isfinite(r2) or r2 <= 0:
+            fit = sphere_fit(p)
+            if fit is None:
                 continue
+            c, r = fit
             outward = float(np.mean(np.einsum("ij,ij->i", p - c, n))) > 0
-            sphs.append(SphereSurface(c, float(np.sqrt(r2)), outward, idx))
+            sphs.append(SphereSurface(c, r, outward, idx))
     return Surfaces(tuple(planes), tuple(cyls), tuple(sphs))
 
 
@@ -113,7 +107,7 @@ def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.
 
     Shapes: points (N, 3) -> list of (3, 3)
     """
-    from ..normalize import pca_frame
+    from ..fit.normalize import pca_frame
 
     dirs: list[list] = []  # [direction, weight]
     items = [(pl.normal, len(pl.indices)) for pl in surfaces.planes]
@@ -121,7 +115,7 @@ def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.
     for d, w in sorted(items, key=lambda it: -it[1]):
         for entry in dirs:
             c = float(entry[0] @ d)
-            if abs(c) > _ALIGN_COS:
+            if abs(c) > ALIGN_COS:
                 v = entry[0] * entry[1] + np.sign(c) * d * w
                 entry[0], entry[1] = v / np.linalg.norm(v), entry[1] + w
                 break
@@ -134,12 +128,12 @@ def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.
         for j in range(i + 1, len(dirs)):
             if abs(float(dirs[i][0] @ dirs[j][0])) < _ORTHO_SIN:
                 paired.update((i, j))
-                frames.append((dirs[i][1] + dirs[j][1], _orthonormal(dirs[i][0], dirs[j][0])))
+                frames.append((dirs[i][1] + dirs[j][1], frame_from_two(dirs[i][0], dirs[j][0])))
     for i, (d, w) in enumerate(dirs):
         if i not in paired:
             flat = P - np.outer(P @ d, d)
             v2 = pca_frame(flat)[:, 0]
-            frames.append((0.5 * w, _orthonormal(d, v2 - (v2 @ d) * d)))
+            frames.append((0.5 * w, frame_from_two(d, v2 - (v2 @ d) * d)))
     if not frames:
         frames.append((1.0, pca_frame(P)))
     frames.sort(key=lambda f: -f[0])
@@ -150,20 +144,6 @@ def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.
     return unique[:max_frames]
 
 
-def _orthonormal(a, b):
-    a = a / np.linalg.norm(a)
-    b = b - (b @ a) * a
-    b = b / np.linalg.norm(b)
-    return np.stack([a, b, np.cross(a, b)], 1)
-
-
-def _frame_for(axis):
-    z = axis / np.linalg.norm(axis)
-    x = np.cross(z, [1.0, 0, 0] if abs(z[0]) < 0.9 else [0, 1.0, 0])
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], 1)
-
-
 def _same_frame(F, G):
     M = np.abs(F.T @ G)
-    return bool(np.all(M.max(1) > _ALIGN_COS))
+    return bool(np.all(M.max(1) > ALIGN_COS))

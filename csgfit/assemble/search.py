@@ -16,7 +16,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .._blas import single_threaded_blas
+from regpn.threads import thread_limit
 
 __all__ = ["SearchResult", "search", "apply_sequence", "overlap_components", "box_components"]
 
@@ -36,8 +36,11 @@ class SearchResult:
 
 def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np.ndarray, *,
            penalty: float, beam: int = 3, max_steps: int = 48, intersection: bool = True,
-           boxes: np.ndarray | None = None, split: bool = True) -> SearchResult:
+           boxes: np.ndarray | None = None, split: bool = True, min_gain: float = 0.0) -> SearchResult:
     """Find a low-objective sequence.
+
+    ``min_gain``: a beam step counts as progress (resetting the patience) only when it lowers the best
+    objective by more than this (objective units; 0: any gain above rounding).
 
     ``boxes`` (K, 2, 3): world bounding boxes of the candidates; when given, the overlap graph links
     candidates whose boxes intersect (conservative and cheap), else candidates sharing a sample.
@@ -57,13 +60,13 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
         comps = overlap_components(inside[:, active]) if boxes is None else box_components(boxes)
     steps: list = []
     err = const
-    with single_threaded_blas():
+    with thread_limit(1, openmp=False, torch=False):  # small products, many times: see regpn.threads
         for comp in comps:
             cols = active.copy()
             cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
             sub = inside[np.ix_(comp, np.nonzero(cols)[0])]
             res = _search_component(sub, labels[cols], weight[cols], roles[comp], penalty, beam, max_steps,
-                                    intersection)
+                                    intersection, min_gain)
             steps.extend((op, int(comp[k])) for op, k in res[0])
             err += res[1]
     # samples of components that stay empty still count when labelled inside (already in res[1])
@@ -109,7 +112,8 @@ def box_components(boxes: np.ndarray) -> list[np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------
-def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, patience=3):
+def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, min_gain=0.0,
+                      patience=3):
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)
     err0 = float(np.sum(weight[labels]))
@@ -139,7 +143,7 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
             if len(nxt) == beam:
                 break
         beam_set = nxt
-        if beam_set[0][0] < best[0] - 1e-9:
+        if beam_set[0][0] < best[0] - max(1e-9, min_gain):
             best, stale = beam_set[0], 0
         else:
             stale += 1

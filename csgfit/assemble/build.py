@@ -1,10 +1,10 @@
 """Assemble a CSG tree from detected surfaces and fitted primitives (CSG_NOTES lessons 1, 2, 4, 6).
 
 1. candidates: boxes, cylinders, spheres, cavities and the free clusters' fitted primitives
-   (:mod:`csgfit.csg.candidates`);
-2. labelled samples with an adaptive offset (:mod:`csgfit.csg.labels`) and the cached
+   (:mod:`csgfit.assemble.candidates`);
+2. labelled samples with an adaptive offset (:mod:`csgfit.assemble.labels`) and the cached
    candidates x samples inside matrix;
-3. beam search + pruning + reordering per overlap component (:mod:`csgfit.csg.search`);
+3. beam search + pruning + reordering per overlap component (:mod:`csgfit.assemble.search`);
 4. the tree is evaluated with manifold3d (:mod:`csgfit.csg.evaluate`); removing a primitive is accepted
    only when the Chamfer distance to the scan drops. The output is always a valid, non-empty manifold:
    when nothing else works the scan's convex hull (an intersection of half-space boxes) is returned and
@@ -18,46 +18,50 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pipelines.schema import defaults
+
+from ..csg.evaluate import is_solid
+from ..geometry import frame_from_axis, sample_surface, surface_distance
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
 from .labels import labelled_samples
-from .surfaces import _frame_for
 from .search import apply_sequence, search
 
-__all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree", "is_solid"]
+__all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree"]
+
+_D = defaults("assemble", "beam_labelled")
 
 
 @dataclass(frozen=True)
 class BuildConfig:
-    """Knobs of the assembly (pipeline ``assemble`` section).
+    """Settings of the assembly: the pipeline's ``assemble`` keys (defaults: the schema's, stage
+    ``beam_labelled`` for the keys only it has) and the builder's constants.
 
-    penalty: size penalty per primitive as a fraction of the surface samples' total weight; beam: beam
-    width; max_steps: most primitives; cd_trials: primitives tried for removal under the Chamfer check
-    (0: off); epsilon_frac: fixed sample offset as a fraction of the diagonal (None: adaptive);
-    cell_frames: frames that also get cell-decomposition boxes; split_components: search each part of
-    the candidates' overlap graph alone.
+    size_penalty: objective cost per primitive as a fraction of the surface samples' total weight;
+    min_gain: a search step is progress only when it gains more than this fraction of that weight;
+    beam_width: partial trees kept per search step; max_primitives: most primitives; epsilon_frac: fixed
+    sample offset as a fraction of the diagonal ("auto": adaptive); n_volume_samples: labelled volume
+    samples; split_components: search each part of the candidates' overlap graph alone;
+    mesh_resolution: the output section's grid; cd_trials: primitives tried for removal under the Chamfer
+    check (0: off); cell_frames: frames that also get cell-decomposition boxes.
     """
 
-    penalty: float = 0.0015
-    beam: int = 3
-    max_steps: int = 48
+    epsilon_frac: float | str = _D["epsilon_frac"]
+    n_volume_samples: int = _D["n_volume_samples"]
+    max_primitives: int = _D["max_primitives"]
+    size_penalty: float = _D["size_penalty"]
+    min_gain: float = _D["min_gain"]
+    beam_width: int = _D["beam_width"]
+    split_components: bool = _D["split_components"]
+    mesh_resolution: tuple = tuple(defaults("output")["mesh_resolution"])
+    # builder constants (not pipeline settings)
     intersection: bool = True
     n_surface: int = 12000
-    n_volume: int = 16000
     max_frames: int = 6
     max_depths: int = 3
     cell_frames: int = 2
-    split_components: bool = True
     cd_trials: int = 4
     cd_samples: int = 20000
-    mesh_resolution: tuple = (128, 64)
-    epsilon_frac: float | None = None
-
-    @classmethod
-    def from_mapping(cls, d) -> "BuildConfig":
-        known = {f for f in cls.__dataclass_fields__}
-        kw = {k: (tuple(v) if k == "mesh_resolution" else v) for k, v in dict(d or {}).items() if k in known}
-        return cls(**kw)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,17 +108,18 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
 
     t1 = time.perf_counter()
     samples = labelled_samples(P, Nn, noise_sigma=noise_sigma, spacing=spacing, n_surface=cfg.n_surface,
-                               n_volume=cfg.n_volume, seed=seed,
-                               eps=None if cfg.epsilon_frac is None else cfg.epsilon_frac * diag)
+                               n_volume=cfg.n_volume_samples, seed=seed,
+                               eps=None if cfg.epsilon_frac == "auto" else cfg.epsilon_frac * diag)
     inside = inside_matrix(cands, samples.points, frames)
     cands, inside = _unique_rows(cands, inside)
     timings["samples"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     roles = np.array([c.role for c in cands], dtype=int)
-    penalty = cfg.penalty * float(np.sum(samples.weight[:samples.n_surface]))
-    res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam,
-                 max_steps=cfg.max_steps, intersection=cfg.intersection,
+    surface_weight = float(np.sum(samples.weight[:samples.n_surface]))
+    penalty = cfg.size_penalty * surface_weight
+    res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam_width,
+                 max_steps=cfg.max_primitives, intersection=cfg.intersection, min_gain=cfg.min_gain * surface_weight,
                  boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components)
     timings["search"] = time.perf_counter() - t2
 
@@ -142,7 +147,7 @@ def tree_from_steps(steps, cands, points=None, diag: float | None = None, grow: 
     scales the i-th primitive (of the steps in ``only``, default all) by ``1 + grow (1 + frac(0.618 i))``:
     distinct tiny growths that break exact coincidences.
     """
-    from .tree import CSGTree
+    from ..csg.tree import CSGTree
 
     def factor(i):
         return 1.0 + grow * (1.0 + (0.618034 * i) % 1.0) if (only is None or i in only) else 1.0
@@ -167,30 +172,13 @@ def chamfer_to_scan(mesh, points, n: int = 20000, seed: int = 0) -> float:
 
     ``mesh``: a trimesh.Trimesh or a (vertices (V, 3), faces (F, 3)) pair. Shapes: points (N, 3) -> float
     """
-    import open3d as o3d
-
     V, F = (mesh.vertices, mesh.faces) if hasattr(mesh, "faces") else mesh
-    V, F = np.asarray(V, np.float64), np.asarray(F, np.int64)
     if len(F) == 0:
         return float("inf")
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
     P = np.asarray(points, np.float32)
-    d1 = scene.compute_distance(o3d.core.Tensor(P)).numpy()
-    d2, _ = cKDTree(P).query(_sample_triangles(V, F, n, seed))
+    d1 = surface_distance((V, F), P)
+    d2, _ = cKDTree(P).query(sample_surface((V, F), n, seed)[0])
     return float(0.5 * (np.mean(d1) + np.mean(d2)))
-
-
-def _sample_triangles(V, F, n, seed):
-    """Area-uniform samples of a triangle mesh. Shapes: V (V, 3), F (F, 3) -> (n, 3)"""
-    rng = np.random.default_rng(seed)
-    tri = V[F]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    cdf = np.cumsum(area)
-    fi = np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right").clip(0, len(F) - 1)
-    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
-    w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], 1)
-    return np.einsum("nk,nkj->nj", w, tri[fi])
 
 
 def hull_tree(points, max_planes: int = 32):
@@ -202,7 +190,7 @@ def hull_tree(points, max_planes: int = 32):
     import trimesh
 
     from ..primitives import Primitive
-    from .tree import CSGTree
+    from ..csg.tree import CSGTree
 
     P = np.asarray(points, float)
     hull = trimesh.convex.convex_hull(P)
@@ -221,7 +209,7 @@ def hull_tree(points, max_planes: int = 32):
     boxes = []
     for d in dirs:
         off = float(np.max(P @ d))
-        R = _frame_for(d)
+        R = frame_from_axis(d)
         c = centre + (off - float(centre @ d) - size / 2) * d
         boxes.append(Primitive.box(c, [size, size, size], R))
     return CSGTree.intersection(*boxes)
@@ -236,7 +224,7 @@ def _checked_tree(steps, cands, P, inside, samples, penalty, cfg, seed):
     Trials (removing a step whose label gain is below ``3 * penalty``) run on cached low-resolution
     manifolds of the candidates; the accepted tree is meshed once at full resolution.
     """
-    from .evaluate import mesh_of
+    from ..csg.evaluate import mesh_of
 
     diag = float(np.linalg.norm(P.max(0) - P.min(0)))
     if steps and cfg.cd_trials > 0 and len(steps) > 1:
@@ -336,19 +324,9 @@ def _coincident_primitives(tree, mesh, diag) -> set:
             if np.any(np.abs(prim.surface_distance_approx(dup)) < 1e-6 * diag)}
 
 
-def is_solid(mesh) -> bool:
-    """A non-empty closed 2-manifold with positive volume, also after merging coincident vertices (as
-    every mesh reader and evaluator does)."""
-    if mesh is None or len(mesh.faces) == 0:
-        return False
-    merged = mesh.copy()
-    merged.merge_vertices()
-    return bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
-
-
 def _leaf(c: Candidate, points, diag, factor: float = 1.0):
     from ..primitives import Primitive
-    from .tree import CSGTree
+    from ..csg.tree import CSGTree
 
     prim = c.primitive if c.primitive is not None else _to_prim(c)
     if factor != 1.0:
@@ -358,7 +336,7 @@ def _leaf(c: Candidate, points, diag, factor: float = 1.0):
 
 
 def _leaf_stats(prim, points, diag):
-    from .tree import FitStats
+    from ..csg.tree import FitStats
 
     tol = 0.01 * diag
     d = prim.surface_distance_approx(points)

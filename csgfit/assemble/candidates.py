@@ -15,67 +15,20 @@ Cavity bounds that reach the part's bounding box are pushed past it so differenc
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from regpn import supershape as ss
 
+from ..geometry import frame_from_axis
 from ..fit import BOX_SHAPE, CYLINDER_SHAPE, SPHERE_SHAPE, Start
-from .surfaces import (ALIGN_COS, CylinderSurface, PlaneSurface, SphereSurface, Surfaces, _frame_for,
+from .cells import cell_boxes
+from .solids import Candidate, box_candidate, merge_offsets, open_cavity
+from .surfaces import (ALIGN_COS, CylinderSurface, PlaneSurface, SphereSurface, Surfaces,
                        dominant_frames, surfaces_from_segments)
 
 __all__ = ["Candidate", "Surfaces", "PlaneSurface", "CylinderSurface", "SphereSurface", "surfaces_from_segments",
            "dominant_frames", "generate_candidates", "inside_matrix", "candidate_from_primitive"]
 
-_ALIGN_COS = ALIGN_COS
-
-
-@dataclass(frozen=True, eq=False)
-class Candidate:
-    """A posed primitive the search may use: ``role`` +1 solid (union), -1 cavity (difference).
-
-    ``frame``/``lo``/``hi``: for boxes, the frame index and bounds in frame coordinates (fast inside tests).
-    """
-
-    kind: str
-    role: int
-    shape: np.ndarray
-    rotation: np.ndarray
-    translation: np.ndarray
-    scale: np.ndarray
-    source: str
-    frame: int = -1
-    lo: np.ndarray | None = None
-    hi: np.ndarray | None = None
-    fit: object = None
-    primitive: object = None
-
-    def aabb(self) -> np.ndarray:
-        """World bounding box (2, 3) of the local [-1, 1]^3 cube (free shapes: of their mesh)."""
-        if self.kind in ("box", "cylinder", "sphere"):
-            corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-        else:
-            corners, _ = ss.mesh(self.shape, 32, 16)
-        w = (corners * self.scale) @ self.rotation.T + self.translation
-        return np.stack([w.min(0), w.max(0)])
-
-    def as_start(self) -> Start:
-        return Start(self.kind, self.shape, self.rotation, self.translation, self.scale, self.source)
-
-    def contains(self, points) -> np.ndarray:
-        """Exact inside test of the box/cylinder/sphere limit (supershape F > 0 for free shapes).
-
-        Shapes: (S, 3) -> (S,) bool
-        """
-        q = ((np.asarray(points, dtype=np.float64) - self.translation) @ self.rotation) / self.scale
-        if self.kind == "box":
-            return np.all(np.abs(q) <= 1.0, axis=1)
-        if self.kind == "cylinder":
-            return (q[:, 0] ** 2 + q[:, 1] ** 2 <= 1.0) & (np.abs(q[:, 2]) <= 1.0)
-        if self.kind == "sphere":
-            return np.einsum("ij,ij->i", q, q) <= 1.0
-        return ss.inside_outside(q, self.shape) > 0
 
 
 def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=(), max_depths: int = 3,
@@ -89,7 +42,6 @@ def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=
 
     Shapes: points (N, 3), normals (N, 3) -> list of Candidate
     """
-    from .cells import cell_boxes
 
     P = np.asarray(points, float)
     diag = float(np.linalg.norm(P.max(0) - P.min(0)))
@@ -148,14 +100,14 @@ def _frame_boxes(P, planes, F, fi, tol, margin, max_depths):
     for pl in planes:
         c = pl.normal @ F
         k = int(np.argmax(np.abs(c)))
-        if abs(c[k]) < _ALIGN_COS:
+        if abs(c[k]) < ALIGN_COS:
             continue
         q = Q[pl.indices]
         o = float(np.median(q[:, k]))
         offsets[k].append(o)
         faces.append((k, int(np.sign(c[k])), o, q.min(0), q.max(0)))
-    offs = [_merge_sorted(np.array(v), tol) for v in offsets]
-    boxes: list[Candidate] = [_box(F, fi, bb_lo, bb_hi, 1, "obb")]
+    offs = [merge_offsets(np.array(v), tol) for v in offsets]
+    boxes: list[Candidate] = [box_candidate(F, fi, bb_lo, bb_hi, 1, "obb")]
     for k, sgn, o, qlo, qhi in faces:
         j, l = [a for a in range(3) if a != k]
         for role in (1, -1):
@@ -170,27 +122,10 @@ def _frame_boxes(P, planes, F, fi, tol, margin, max_depths):
                     lo[[j, l]], hi[[j, l]] = fl, fh
                     lo[k], hi[k] = min(o, d), max(o, d)
                     if role < 0:
-                        lo, hi = _open_cavity(lo, hi, bb_lo, bb_hi, faces, tol, margin)
+                        lo, hi = open_cavity(lo, hi, bb_lo, bb_hi, faces, tol, margin)
                     if np.all(hi - lo > 2 * tol):
-                        boxes.append(_box(F, fi, lo, hi, role, f"face{k}{'+' if sgn > 0 else '-'}"))
+                        boxes.append(box_candidate(F, fi, lo, hi, role, f"face{k}{'+' if sgn > 0 else '-'}"))
     return boxes
-
-
-def _open_cavity(lo, hi, bb_lo, bb_hi, faces, tol, margin):
-    """Push a cavity box's bounds past the part where it opens: at the bounding box (by ``margin``) and
-    where the bound lies on a plane facing away from the cavity (by ``2 tol``), so that no cavity face is
-    coplanar with a face of the solid it cuts (coincident faces leave non-manifold slivers)."""
-    lo, hi = lo.copy(), hi.copy()
-    for k in range(3):
-        if lo[k] <= bb_lo[k] + tol:
-            lo[k] = bb_lo[k] - margin
-        elif any(f[0] == k and f[1] < 0 and abs(f[2] - lo[k]) <= tol for f in faces):
-            lo[k] -= 2 * tol
-        if hi[k] >= bb_hi[k] - tol:
-            hi[k] = bb_hi[k] + margin
-        elif any(f[0] == k and f[1] > 0 and abs(f[2] - hi[k]) <= tol for f in faces):
-            hi[k] += 2 * tol
-    return lo, hi
 
 
 def _footprints(qlo, qhi, axes, offs, bb_lo, bb_hi, tol):
@@ -214,12 +149,6 @@ def _footprints(qlo, qhi, axes, offs, bb_lo, bb_hi, tol):
     return variants
 
 
-def _box(F, fi, lo, hi, role, source):
-    centre = F @ (0.5 * (lo + hi))
-    return Candidate("box", role, BOX_SHAPE, F, centre, 0.5 * (hi - lo), source, frame=fi,
-                     lo=np.asarray(lo, float).copy(), hi=np.asarray(hi, float).copy())
-
-
 # ------------------------------------------------------------------------------------------------
 # cylinders
 # ------------------------------------------------------------------------------------------------
@@ -228,14 +157,14 @@ def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
     for F in frames:  # snap the axis to a frame axis (CSG_NOTES lesson 3)
         c = F.T @ axis
         k = int(np.argmax(np.abs(c)))
-        if abs(c[k]) > _ALIGN_COS:
+        if abs(c[k]) > ALIGN_COS:
             axis = F[:, k] * np.sign(c[k])
             break
     t_all = (P - cyl.centre) @ axis
     bb = (float(t_all.min()), float(t_all.max()))
     caps = [(float(np.median((P[pl.indices] - cyl.centre) @ axis)), float(np.sign(pl.normal @ axis)))
-            for pl in planes if abs(float(pl.normal @ axis)) > _ALIGN_COS]
-    offs = _merge_sorted(np.array([c[0] for c in caps] + list(bb)), tol)
+            for pl in planes if abs(float(pl.normal @ axis)) > ALIGN_COS]
+    offs = merge_offsets(np.array([c[0] for c in caps] + list(bb)), tol)
     lo_s, hi_s = _snap(cyl.lo, offs, 3 * tol), _snap(cyl.hi, offs, 3 * tol)
     role = 1 if cyl.outward else -1
     ends = {(cyl.lo, cyl.hi), (lo_s, hi_s), (bb[0], hi_s), (lo_s, bb[1]), (bb[0], bb[1])}
@@ -248,7 +177,7 @@ def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
                 (hi + 2 * tol if any(sg > 0 and abs(o - hi) <= tol for o, sg in caps) else hi)
         if hi - lo <= 2 * tol:
             continue
-        R = _frame_for(axis)
+        R = frame_from_axis(axis)
         centre = cyl.centre + axis * 0.5 * (lo + hi)
         out.append(Candidate("cylinder", role, CYLINDER_SHAPE, R, centre,
                              np.array([cyl.radius, cyl.radius, 0.5 * (hi - lo)]), "cylinder"))
@@ -258,22 +187,6 @@ def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
-def _merge_sorted(v, tol):
-    v = np.sort(np.asarray(v, float))
-    if len(v) == 0:
-        return v
-    groups, cur = [], [v[0]]
-    for x in v[1:]:
-        if x - cur[-1] <= tol:
-            cur.append(x)
-        else:
-            groups.append(cur)
-            cur = [x]
-    groups.append(cur)
-    return np.array([g[0] if len(g) == 1 else (min(g) if g[0] == v[0] else (max(g) if g[-1] == v[-1] else float(np.median(g))))
-                     for g in groups])
-
-
 def _snap(x, offs, tol):
     if len(offs) == 0:
         return float(x)

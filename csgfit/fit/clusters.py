@@ -1,0 +1,79 @@
+"""Fit one posed supershape to each free cluster of a segmentation (the fit stage's loop).
+
+Which clusters: "free" and "cone" segments holding at least ``min_free_frac`` of the points (and 30), the
+``max_free`` largest; plane / cylinder / sphere segments need no fit (the assembly builds them exactly).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipelines.schema import defaults
+
+from .supershape_fit import FitResult, fit_primitive, load_regressor
+
+__all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
+
+_D = defaults("fit", "regpn_refine")
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Settings of the fit stage: the pipeline's ``fit`` keys (defaults: the schema's, stage ``regpn_refine``;
+    ``weights=None`` runs without the regressor, as stage ``templates_only`` does) and the loop's constants.
+
+    multi_start: refinement starts ("regressor", "box", "cylinder", "sphere", "rounded_box"; duplicates
+    ignored); refine_steps: least-squares evaluations per start (0: the start as it is); exponent_max: upper
+    bound of every exponent; n_points: points fed to the regressor; min_free_frac / max_free: which clusters are
+    fitted; fit_points: points per start in the refinement (the statistics use all of a cluster's points).
+    """
+
+    weights: str | None = _D["weights"]
+    n_points: int = _D["n_points"]
+    multi_start: tuple[str, ...] = _D["multi_start"]
+    refine_steps: int = _D["refine_steps"]
+    exponent_max: float = _D["exponent_max"]
+    # loop constants (not pipeline settings)
+    min_free_frac: float = 0.02  # smaller clusters are fillets and edge slivers
+    max_free: int = 6
+    fit_points: int = 256
+
+
+@dataclass(frozen=True, eq=False)
+class ClusterFit:
+    """A primitive fitted to one free (or cone) segment: segment index, FitResult, point indices."""
+
+    segment: int
+    result: FitResult
+    indices: np.ndarray
+
+
+def clusters_to_fit(segments, n_points: int, config: FitConfig) -> list[int]:
+    """Indices (ascending) of the segments the fit stage fits, see the module docstring."""
+    n_min = max(30, int(config.min_free_frac * n_points))
+    order = [i for i, s in enumerate(segments) if s.kind in ("free", "cone") and len(s.indices) >= n_min]
+    return sorted(sorted(order, key=lambda i: (-len(segments[i].indices), i))[:config.max_free])
+
+
+def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitConfig, seed: int = 0
+                 ) -> tuple[ClusterFit, ...]:
+    """One :func:`csgfit.fit.fit_primitive` per selected segment.
+
+    The regressor start runs only when ``"regressor"`` is among the starts and ``weights`` names one (the
+    shipped "default" may be absent: then the rounded-box template stands in).
+
+    Shapes: points (N, 3), normals (N, 3) -> tuple of ClusterFit
+    """
+    use_regressor = config.weights is not None and "regressor" in config.multi_start
+    regressor = load_regressor(str(config.weights)) if use_regressor else None
+    kinds = list(dict.fromkeys(str(s) for s in config.multi_start))
+    P, Nn = np.asarray(points), np.asarray(normals)
+    fits = []
+    for i in clusters_to_fit(segments, len(P), config):
+        idx = np.asarray(segments[i].indices)
+        res = fit_primitive(P[idx], Nn[idx], kinds=kinds, regressor=regressor, seed=seed, noise=noise_sigma,
+                            max_points=config.fit_points, max_nfev=config.refine_steps,
+                            exponent_max=config.exponent_max, regressor_points=config.n_points)
+        fits.append(ClusterFit(i, res, idx))
+    return tuple(fits)
