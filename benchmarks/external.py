@@ -46,7 +46,7 @@ scan, out_dir, stem, seed, threads, pipeline = sys.argv[1:7]
 rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t = time.perf_counter()
 import numpy as np, open3d, manifold3d, scipy.spatial, torch, trimesh  # heavy imports outside the timed call
-import csgfit.api, csgfit.csg.build, csgfit.stages, regpn
+import csgfit.api, csgfit.assemble.build, csgfit.stages, regpn
 from csgfit import fit_primitives
 import_seconds, rss_import = time.perf_counter() - t, rss()
 t = time.perf_counter()

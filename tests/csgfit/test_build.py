@@ -1,14 +1,14 @@
-"""csgfit.csg.build and its parts: labelled samples, candidates, search, assembly, fallback."""
+"""csgfit.assemble.build and its parts: labelled samples, candidates, search, assembly, fallback."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from csgfit.csg.build import BuildConfig, build_tree, chamfer_to_scan, hull_tree
-from csgfit.csg.candidates import dominant_frames, generate_candidates, inside_matrix, surfaces_from_segments
+from csgfit.assemble.build import BuildConfig, build_tree, chamfer_to_scan, hull_tree
+from csgfit.assemble.candidates import dominant_frames, generate_candidates, inside_matrix, surfaces_from_segments
 from csgfit.csg.evaluate import mesh_of
-from csgfit.csg.labels import base_epsilon, labelled_samples
-from csgfit.csg.search import apply_sequence, box_components, overlap_components, search
+from csgfit.assemble.labels import base_epsilon, labelled_samples
+from csgfit.assemble.search import apply_sequence, box_components, overlap_components, search
 from csgfit.scenes import make_scene, scan_scene
 from csgfit.segmentation import segment
 

@@ -1,4 +1,4 @@
-"""csgfit.normalize: PCA frame, normalize / denormalize, farthest point resampling."""
+"""csgfit.fit.normalize: PCA frame, normalize / denormalize, farthest point resampling."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from csgfit.normalize import denormalize, farthest_point_indices, normalize_cluster, pca_frame, resample
+from csgfit.fit.normalize import denormalize, farthest_point_indices, normalize_cluster, pca_frame, resample
 
 
 def _box_cloud(half=(3.0, 2.0, 0.5), k=24):
