@@ -16,10 +16,14 @@ the diagonal (1.4e-5 on average on a pipe tee, measured); the welded grid mesh e
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..exceptions import CsgfitError
-from .tree import CSGTree
+
+if TYPE_CHECKING:  # the tree calls this module (CSGTree.evaluate); evaluating needs only its interface
+    from .tree import CSGTree
 
 __all__ = ["evaluate", "mesh_of", "manifold_to_trimesh", "clean_solid", "is_solid", "CLEAN_TOLERANCE"]
 
@@ -29,7 +33,7 @@ CLEAN_TOLERANCE = 0.0
 _WELD_FRACTION = 1e-7
 
 
-def evaluate(tree: CSGTree, *, n_theta: int = 128, n_phi: int = 64, clean: bool = True):
+def evaluate(tree: "CSGTree", *, n_theta: int = 128, n_phi: int = 64, clean: bool = True):
     """The tree's solid as a ``manifold3d.Manifold``.
 
     Parameters
@@ -61,7 +65,7 @@ def evaluate(tree: CSGTree, *, n_theta: int = 128, n_phi: int = 64, clean: bool 
     return result
 
 
-def mesh_of(tree: CSGTree, *, n_theta: int = 128, n_phi: int = 64, allow_empty: bool = True,
+def mesh_of(tree: "CSGTree", *, n_theta: int = 128, n_phi: int = 64, allow_empty: bool = True,
             clean: bool = True):
     """The tree's solid as a ``trimesh.Trimesh`` (float64 vertices from manifold3d, no processing).
 
@@ -157,7 +161,7 @@ def _weld(verts: np.ndarray, faces: np.ndarray, radius: float):
     return v32[keep_vert], f
 
 
-def _evaluate_node(tree: CSGTree, node: int, n_theta: int, n_phi: int, manifold3d):
+def _evaluate_node(tree: "CSGTree", node: int, n_theta: int, n_phi: int, manifold3d):
     if tree.is_leaf(node):
         prim = tree.graph.nodes[node]["primitive"]
         return prim.to_manifold(n_theta, n_phi)

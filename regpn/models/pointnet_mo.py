@@ -36,11 +36,17 @@ class PointNetMultiOutput(NormalizedRegressor):
     """
 
     reduction = "mean"
+    default_head = HEAD
 
     def __init__(self, preset: str = "paper", width: float = 1.0, mlp: Sequence[int] | None = None,
                  head: Sequence[int] | None = None, dropout: float = 0.0):
         mlp = list(scaled(POINTNET_MLP, width) if mlp is None else mlp)
-        head = list(scaled(HEAD, width) if head is None else head)
+        head = list(scaled(self.default_head, width) if head is None else head)
         super().__init__(preset, width=width, mlp=mlp, head=head, dropout=dropout)
         encoder = PointNetEncoder(mlp)
-        self.net = nn.Sequential(encoder, MLPHead(encoder.out_dim, head, N_PARAMS, dropout))
+        self.net = nn.Sequential(encoder, self.make_head(encoder.out_dim, head, dropout))
+
+    @staticmethod
+    def make_head(in_dim: int, head: Sequence[int], dropout: float) -> nn.Module:
+        """One MLP from the pooled feature to all 10 values."""
+        return MLPHead(in_dim, head, N_PARAMS, dropout)

@@ -7,15 +7,15 @@ from torch import nn
 
 from ..params import N_PARAMS
 from . import register
-from .base import NormalizedRegressor
-from .layers import POINTNET_MLP, HeadBank, PointNetEncoder, scaled
+from .layers import HeadBank
+from .pointnet_mo import PointNetMultiOutput
 
 #: Default head hidden sizes (width = 1.0).
 HEAD = (128, 64)
 
 
 @register("pointnet_mt")
-class PointNetMultiTask(NormalizedRegressor):
+class PointNetMultiTask(PointNetMultiOutput):
     """PointNet backbone (as ``pointnet_mo``) with one small head per parameter (multi-task).
 
     The loss is the sum over the non-constant parameters of each task's MSE on min-max
@@ -35,11 +35,9 @@ class PointNetMultiTask(NormalizedRegressor):
     """
 
     reduction = "sum"
+    default_head = HEAD
 
-    def __init__(self, preset: str = "paper", width: float = 1.0, mlp: Sequence[int] | None = None,
-                 head: Sequence[int] | None = None, dropout: float = 0.0):
-        mlp = list(scaled(POINTNET_MLP, width) if mlp is None else mlp)
-        head = list(scaled(HEAD, width) if head is None else head)
-        super().__init__(preset, width=width, mlp=mlp, head=head, dropout=dropout)
-        encoder = PointNetEncoder(mlp)
-        self.net = nn.Sequential(encoder, HeadBank(encoder.out_dim, head, [1] * N_PARAMS, dropout))
+    @staticmethod
+    def make_head(in_dim: int, head: Sequence[int], dropout: float) -> nn.Module:
+        """One small MLP per parameter (multi-task)."""
+        return HeadBank(in_dim, head, [1] * N_PARAMS, dropout)
