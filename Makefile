@@ -4,7 +4,7 @@ PIP     := .venv/bin/pip
 STAMP   := .venv/.installed
 THREADS ?= 2
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench clean weights
 
 install: $(STAMP)
 
@@ -22,6 +22,10 @@ demo: install
 
 test: install
 	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 tests
+
+# The shipped regpn/weights/default.pt from nothing (data sets in data/, the run in runs/; a re-run resumes).
+weights: install
+	.venv/bin/regpn ship --recipe default
 
 clean:
 	rm -rf out build *.egg-info

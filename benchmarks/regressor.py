@@ -60,7 +60,8 @@ def main() -> None:
     from regpn.models import build_model
     from regpn.synth import SynthConfig, generate_split
 
-    torch.set_num_threads(args.threads)
+    from regpn.threads import hold_thread_limit, thread_limit
+    hold_thread_limit(args.threads, blas=False, openmp=False)  # torch's pool, for the whole run
     reg = regpn.load_default(args.weights)
     preset = reg.meta.get("preset", "paper")
 
@@ -103,11 +104,9 @@ def main() -> None:
         c2 = index_points(c1, farthest_point_sample(c1, enc.sa2.npoint))
         ball_query(enc.sa2.radius, enc.sa2.nsample, c1, c2)
 
-    torch.set_num_threads(1)
-    with torch.inference_mode():
+    with thread_limit(1, blas=False, openmp=False), torch.inference_mode():
         chunk_fwd = 32 / timed(lambda: reg.model(xc), 32, 5)
         chunk_idx = 32 / timed(index_ops, 32, 5)
-    torch.set_num_threads(args.threads)
     ref_rate = timed(lambda: reg.predict(big[:256], refine=True), 256, 1)
     speed = {"network_clouds_per_s": net_rate, "unchunked_path_clouds_per_s": old_rate,
              "network_clouds_per_s_runs": [n for _, n in pairs], "unchunked_path_runs": [o for o, _ in pairs],

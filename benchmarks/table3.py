@@ -45,14 +45,14 @@ def main() -> None:
     args = ap.parse_args()
 
     import numpy as np
-    import torch
 
     from regpn.evaluate import format_table, full_report, mean_predictor
     from regpn.predict import Regressor
     from regpn.synth import SynthConfig, write_dataset
+    from regpn.threads import hold_thread_limit
     from regpn.train import TrainConfig, load_split, train
 
-    torch.set_num_threads(args.threads)
+    hold_thread_limit(args.threads, blas=False, openmp=False)  # torch's pool, for the whole run
     data = Path(args.data)
     if not (data / "test.npz").is_file():
         write_dataset(data, SynthConfig(preset="paper", points=512, pool=1536), n_train=9300, n_test=2300,

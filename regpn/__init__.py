@@ -2,6 +2,8 @@
 
 Heavy modules (torch models) load lazily: ``import regpn`` stays cheap.
 """
+from .errors import CheckpointError
+
 __version__ = "0.1.0"
 
 
@@ -12,4 +14,4 @@ def load_default(name: str = "default"):
     return _load(name)
 
 
-__all__ = ["load_default", "__version__"]
+__all__ = ["load_default", "CheckpointError", "__version__"]

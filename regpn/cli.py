@@ -1,21 +1,47 @@
-"""``regpn`` command line: make-dataset, train, evaluate, predict."""
+"""``regpn`` command line: make-dataset, train, evaluate, predict, export-weights, ship.
+
+Errors are one line on stderr, no traceback: a bad input or checkpoint (ValueError, including
+:class:`regpn.errors.CheckpointError`; FileNotFoundError) exits 2, Ctrl-C exits 130 (during training
+after saving a resumable checkpoint), usage errors exit 2 as click reports them.
+"""
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from dataclasses import asdict
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+
+from .threads import thread_limit
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Reg-PointNet++ supershape regression: synthetic data, training, evaluation, prediction.")
 console = Console(stderr=True)
 
 
-@app.command("make-dataset")
+def command(name: str):
+    """``app.command(name)``, with a Ctrl-C inside the command reported as one line and exit 130 (click
+    would turn it into "Aborted!" and exit 1, or a silent exit 130, depending on its version)."""
+
+    def register(fn):
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except KeyboardInterrupt:
+                _exit("interrupted", 130)
+
+        return app.command(name)(run)
+
+    return register
+
+
+@command("make-dataset")
 def make_dataset(
     out: Path = typer.Option(..., "--out", help="output folder"),
     preset: str = typer.Option("paper", help="parameter preset: paper, wide, industrial"),
@@ -45,7 +71,7 @@ def make_dataset(
     console.print(f"wrote {n} objects to {out} in {meta['seconds']:.1f} s ({n / meta['seconds']:.0f} objects/s)")
 
 
-@app.command("train")
+@command("train")
 def train_cmd(
     model: str = typer.Option("regpn_plus", help="model name from the registry"),
     data: Path = typer.Option(..., help="data set folder from make-dataset"),
@@ -87,7 +113,7 @@ def _augment_dict(flag: bool, text: str) -> dict | None:
         raise typer.BadParameter(f"--augment-json: {e}") from None
 
 
-@app.command("evaluate")
+@command("evaluate")
 def evaluate_cmd(
     checkpoint: Path = typer.Option(..., help="checkpoint (.pt)"),
     data: Path = typer.Option(..., help="data set folder"),
@@ -99,14 +125,21 @@ def evaluate_cmd(
     out: Optional[Path] = typer.Option(None, help="write the JSON report here"),
 ):
     """Every METRICS.md metric for the model (and refined) beside the mean-predictor baseline."""
-    import torch
-
-    from .evaluate import format_table, full_report, mean_predictor
+    from .evaluate import format_table
+    from .fileio import write_json
     from .predict import Regressor
+
+    with thread_limit(threads):
+        rows = _evaluate(Regressor.from_checkpoint(checkpoint), data, split, refine, geometry_limit, iou_limit)
+    print(format_table(rows))
+    if out:
+        write_json(out, {"checkpoint": str(checkpoint), "data": str(data), "split": split, "reports": rows})
+
+
+def _evaluate(reg, data: Path, split: str, refine: bool, geometry_limit: int, iou_limit: int) -> dict:
+    from .evaluate import full_report, mean_predictor
     from .train import load_split
 
-    torch.set_num_threads(threads)
-    reg = Regressor.from_checkpoint(checkpoint)
     test = load_split(data, split)
     train = load_split(data, "train")
     pts, true = test["points"].numpy(), test["params"].double().numpy()
@@ -117,13 +150,10 @@ def evaluate_cmd(
     if refine:
         rows["network + refine"] = full_report(reg.predict(pts, refine=True), true, reg.preset,
                                                geometry_limit=geometry_limit, iou_limit=iou_limit)
-    print(format_table(rows))
-    if out:
-        out.write_text(json.dumps({"checkpoint": str(checkpoint), "data": str(data), "split": split,
-                                   "reports": rows}, indent=1) + "\n")
+    return rows
 
 
-@app.command("predict")
+@command("predict")
 def predict_cmd(
     cloud: Path = typer.Argument(..., help="point cloud (.ply, .xyz, .npy), in the supershape's frame"),
     checkpoint: Optional[Path] = typer.Option(None, help="checkpoint; default: the shipped weights"),
@@ -132,21 +162,19 @@ def predict_cmd(
     threads: int = typer.Option(2),
 ):
     """Predict the 10 supershape parameters of one cloud."""
-    import torch
-
     from .params import PARAM_NAMES
     from .predict import Regressor, load_default
 
-    torch.set_num_threads(threads)
     pts = _read_points(cloud)
-    reg = Regressor.from_checkpoint(checkpoint) if checkpoint else load_default()
-    p = reg.predict(pts, refine=refine)
+    with thread_limit(threads):
+        reg = Regressor.from_checkpoint(checkpoint) if checkpoint else load_default()
+        p = reg.predict(pts, refine=refine)
     print(json.dumps({k: round(float(v), 6) for k, v in zip(PARAM_NAMES, p)}))
     if png:
         plot_prediction(pts, p, png)
 
 
-@app.command("export-weights")
+@command("export-weights")
 def export_weights(
     checkpoint: Path = typer.Option(..., help="training checkpoint (best.pt)"),
     out: Path = typer.Option(..., "--out", help="e.g. regpn/weights/default.pt"),
@@ -157,6 +185,28 @@ def export_weights(
     from .weights_io import export_checkpoint
 
     meta = export_checkpoint(checkpoint, out, report=report, half=half)
+    _report_export(out, meta)
+
+
+@command("ship")
+def ship_cmd(
+    recipe: str = typer.Option("default", help="recipe name (regpn.recipes): default, industrial"),
+    work_dir: Path = typer.Option(Path("."), help="folder for the data sets (WORK/data) and the run (WORK/runs)"),
+    out_dir: Optional[Path] = typer.Option(None, help="where NAME.pt + NAME.json go; default: regpn/weights"),
+    scale: float = typer.Option(1.0, help="shrink the recipe (objects, time budget, epochs), e.g. 0.001 for a "
+                                          "seconds-long end-to-end check; needs --out-dir"),
+    workers: int = typer.Option(2, help="data generation processes"),
+):
+    """The shipped weights from nothing: make the recipe's missing data sets, train (a re-run resumes),
+    export the best checkpoint with version, date, commit and recipe metadata."""
+    from .predict import WEIGHTS_DIR
+    from .ship import ship
+
+    meta = ship(recipe, work_dir=work_dir, out_dir=out_dir, scale=scale, workers=workers)
+    _report_export((out_dir or WEIGHTS_DIR) / f"{meta['recipe']}.pt", meta)
+
+
+def _report_export(out: Path, meta: dict) -> None:
     console.print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) and {out.with_suffix('.json')}: "
                   f"{meta['model']}, trained {meta['train_seconds']:.0f} s")
 
@@ -186,6 +236,7 @@ def plot_prediction(points, params, path: Path) -> None:
     import numpy as np
 
     from . import supershape as ss
+    from .fileio import atomic_write
 
     v, f = ss.mesh(params, 64, 32)
     fig = plt.figure(figsize=(9, 4.5))
@@ -197,21 +248,32 @@ def plot_prediction(points, params, path: Path) -> None:
         ax.set_xlim(-lim, lim); ax.set_ylim(-lim, lim); ax.set_zlim(-lim, lim)
         ax.view_init(el, az)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    try:
+        with atomic_write(path) as handle:
+            fig.savefig(handle, format=path.suffix.lstrip(".").lower() or "png", dpi=90)
+    finally:
+        plt.close(fig)
 
 
-def main() -> None:
-    from .train import TrainingInterrupted
+def main(argv: list[str] | None = None) -> None:
+    """The ``regpn`` entry point: runs the command, turns failures into one line and an exit code."""
+    from .errors import TrainingInterrupted
 
     try:
-        app()
-    except (FileNotFoundError, ValueError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        sys.exit(2)
+        app(args=argv)
     except TrainingInterrupted as exc:  # says where the resumable checkpoint is
-        console.print(f"interrupted: {exc}")
-        sys.exit(130)
+        _exit(f"interrupted: {exc}", 130, error=False)
+    except KeyboardInterrupt:  # outside a command (inside one: see `command`)
+        _exit("interrupted", 130)
+    except (FileNotFoundError, ValueError) as exc:
+        _exit(str(exc), 2)
+
+
+def _exit(message: str, code: int, *, error: bool = True) -> NoReturn:
+    """One line on stderr (whitespace collapsed, never wrapped, no markup from the message), then exit."""
+    line = escape(" ".join(message.split()))
+    console.print(f"[red]error:[/red] {line}" if error else line, soft_wrap=True, highlight=False)
+    sys.exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

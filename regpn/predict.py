@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .models import build_model
+from .checkpoint import load_checkpoint, model_from_checkpoint
+from .errors import CheckpointError
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
+from .threads import thread_limit
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Points per cloud used by the refinement (the first ones; clouds come in random order).
@@ -38,15 +40,26 @@ class Regressor:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> "Regressor":
+        """A training checkpoint (best.pt) or exported weights, read weights-only (:mod:`regpn.checkpoint`).
+
+        ``meta``: the metadata embedded in exported weights, else the .json beside the file, else {}.
+        Raises FileNotFoundError when the file is missing, CheckpointError when it cannot be used.
+        """
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"checkpoint not found: {path}")
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-        model = build_model(ck["model"], **ck["config"])
-        model.load_state_dict(ck["state_dict"])
+        ck = load_checkpoint(path)
+        model = model_from_checkpoint(ck, path)
+        meta = ck.get("meta")
         meta_path = path.with_suffix(".json")
-        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-        return cls(model, ck.get("preset", ck["config"].get("preset", "paper")), meta=meta)
+        if meta is None and meta_path.is_file():
+            try:
+                meta = json.loads(meta_path.read_text())
+            except (OSError, ValueError) as exc:
+                raise CheckpointError(path, f"unreadable metadata {meta_path.name} ({exc})") from None
+        preset = ck.get("preset", ck["config"].get("preset", "paper"))
+        try:
+            return cls(model, preset, meta=meta or {})
+        except (KeyError, TypeError) as exc:  # an unknown or malformed preset name
+            raise CheckpointError(path, exc.args[0] if exc.args else repr(preset)) from None
 
     def _resample(self, clouds: np.ndarray, seed: int) -> np.ndarray:
         B, N, _ = clouds.shape
@@ -118,15 +131,11 @@ def _map_threads(fn, items: list, threads: int) -> list:
     byte-identical tree.json across --threads)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    prev = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with thread_limit(1, blas=False, openmp=False):
         if threads <= 1 or len(items) <= 1:
             return [fn(i) for i in items]
         with ThreadPoolExecutor(max_workers=threads) as ex:
             return list(ex.map(fn, items))
-    finally:
-        torch.set_num_threads(prev)
 
 
 def load_default(name: str = "default") -> Regressor:

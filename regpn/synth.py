@@ -9,12 +9,12 @@ Layout written by :func:`write_dataset` under ``OUT``::
     {train,val,test}/labels.csv    id + the 10 parameters
 
 Every object has its own seed derived from (seed, split, index) with ``numpy.random.SeedSequence``, so the
-files do not depend on the number of worker processes, and the splits use disjoint seed streams.
+files do not depend on the number of worker processes, and the splits use disjoint seed streams. Every file is
+written atomically (:mod:`regpn.fileio`) and ``meta.json`` last: a folder with a ``meta.json`` is complete.
 """
 from __future__ import annotations
 
 import json
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from . import supershape as ss
+from .fileio import atomic_write, write_json, write_text
 from .params import PARAM_NAMES, get_preset
+from .threads import thread_limit
 
 SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
 
@@ -130,8 +132,8 @@ def generate_split(cfg: SynthConfig, n: int, seed: int, split: str, *, workers: 
 
 def _chunk_worker(args):
     cfg, params, seed, split, start = args
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    arr = np.stack([make_object(p, cfg, object_rng(seed, split, start + i)) for i, p in enumerate(params)])
+    with thread_limit(1, torch=False):  # one BLAS / OpenMP thread per worker process: the workers fill the cores
+        arr = np.stack([make_object(p, cfg, object_rng(seed, split, start + i)) for i, p in enumerate(params)])
     return start, arr.astype(np.float32)
 
 
@@ -140,9 +142,7 @@ def write_ply_ascii(path: Path, points: np.ndarray) -> None:
     header = ("ply\nformat ascii 1.0\ncomment regpn synthetic supershape\n"
               f"element vertex {len(points)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
     body = "\n".join(f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(points, dtype=np.float64))
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text(header + body + "\n")
-    os.replace(tmp, path)
+    write_text(path, header + body + "\n")
 
 
 def read_ply_ascii(path: Path) -> np.ndarray:
@@ -173,7 +173,8 @@ def write_dataset(out: str | Path, cfg: SynthConfig, *, n_train: int, n_test: in
             split_cfg = cfg if split == "train" else SynthConfig(**{**asdict(cfg), "pool": 0})
             data = generate_split(split_cfg, n, seed, split, workers=workers,
                                   progress=lambda k, t=task: prog.advance(t, k))
-            np.savez(out / f"{split}.npz", **data)
+            with atomic_write(out / f"{split}.npz") as handle:
+                np.savez(handle, **data)
             if write_ply:
                 d = out / split
                 d.mkdir(exist_ok=True)
@@ -181,10 +182,10 @@ def write_dataset(out: str | Path, cfg: SynthConfig, *, n_train: int, n_test: in
                     write_ply_ascii(d / f"{i:06d}.ply", pts)
                 lab = ["id," + ",".join(PARAM_NAMES)] + [
                     f"{i:06d}," + ",".join(f"{v:.6g}" for v in p) for i, p in enumerate(data["params"])]
-                (d / "labels.csv").write_text("\n".join(lab) + "\n")
+                write_text(d / "labels.csv", "\n".join(lab) + "\n")
             timings[split] = time.perf_counter() - ts
     meta = {"generator": "regpn.synth", "config": asdict(cfg), "seed": seed, "sizes": sizes,
             "seconds": time.perf_counter() - t0, "split_seconds": timings, "workers": workers,
             "seed_streams": "SeedSequence([seed, split_code, index]); split codes " + json.dumps(SPLIT_CODES)}
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_json(out / "meta.json", meta, indent=2)
     return meta

@@ -6,8 +6,11 @@
   ``best.pt`` (lowest validation loss), ``curves.png``, ``config.json``, ``history.json``;
 * optional wall-clock budget (``--time-budget`` seconds of training steps): the cosine schedule then runs over
   the budget's elapsed fraction and training stops when it is spent (deterministic only without a budget);
-* DistributedDataParallel when started by ``torchrun`` (gloo on CPU, NCCL on GPU): each rank takes its
-  shard of every global batch; rank 0 writes the files.
+* DistributedDataParallel when started by ``torchrun`` (``torchrun --nproc-per-node 2 -m regpn train ...``;
+  gloo on CPU, NCCL on GPU): each rank takes its shard of every global batch; rank 0 writes the files.
+
+Checkpoints hold plain data only and are read weights-only (:mod:`regpn.checkpoint`); every file is written
+atomically (:mod:`regpn.fileio`).
 """
 from __future__ import annotations
 
@@ -22,7 +25,14 @@ import numpy as np
 import torch
 
 from .augment import AugmentConfig, augment_batch
+from .checkpoint import MODEL_KEYS, load_checkpoint, model_from_checkpoint, save_checkpoint
+from .errors import CheckpointError, TrainingInterrupted
+from .fileio import atomic_write, write_json
 from .models import build_model
+from .threads import thread_limit
+
+#: What last.pt holds besides the model (``--resume`` needs all of it).
+RESUME_KEYS = (*MODEL_KEYS, "optimizer", "epoch", "step", "history", "train_seconds", "best")
 
 
 @dataclass
@@ -68,16 +78,6 @@ def batch_points(data: dict[str, torch.Tensor], idx: torch.Tensor, n_points: int
         sel = torch.rand(pool.shape[:2], generator=gen).argsort(dim=1)[:, :n_points]
         return torch.gather(pool, 1, sel[..., None].expand(-1, -1, 3)).float()
     return data["points"][idx, :n_points].float()
-
-
-class TrainingInterrupted(RuntimeError):
-    """Training stopped by SIGINT after finishing its current step; ``checkpoint`` resumes it exactly
-    (``--resume``: same weights, optimizer, epoch order and random draws as an uninterrupted run)."""
-
-    def __init__(self, checkpoint: Path, epoch: int, step: int):
-        super().__init__(f"training interrupted in epoch {epoch} after step {step}; "
-                         f"state saved to {checkpoint}, continue with --resume")
-        self.checkpoint, self.epoch, self.step = checkpoint, epoch, step
 
 
 class _InterruptFlag:
@@ -128,15 +128,27 @@ def _dist_info() -> tuple[int, int]:
 
 
 def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
-    """Train one model; returns the final summary (also written to ``OUT/summary.json``)."""
+    """Train one model with ``cfg.threads`` threads; returns the final summary (also ``OUT/summary.json``).
+
+    Under ``torchrun`` (WORLD_SIZE > 1) it joins the process group, and leaves it at the end if it made it.
+    """
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    own_group = distributed and not torch.distributed.is_initialized()
+    if own_group:
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    try:
+        with thread_limit(cfg.threads):
+            return _train(cfg, show_progress, distributed)
+    finally:
+        if own_group:
+            torch.distributed.destroy_process_group()
+
+
+def _train(cfg: TrainConfig, show_progress: bool, distributed: bool) -> dict:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from .params import get_preset
 
-    torch.set_num_threads(cfg.threads)
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     rank, world = _dist_info()
     out = Path(cfg.out)
     if rank == 0:
@@ -155,11 +167,10 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model, preset=preset_name, **cfg.model_kwargs)
     if cfg.init:
-        ck0 = torch.load(cfg.init, map_location="cpu", weights_only=False)
+        ck0 = load_checkpoint(cfg.init)
         if ck0["model"] != cfg.model:
             raise ValueError(f"--init checkpoint is a {ck0['model']} model, not {cfg.model}")
-        model = build_model(ck0["model"], **ck0["config"])
-        model.load_state_dict(ck0["state_dict"])
+        model = model_from_checkpoint(ck0, cfg.init)
     net = model
     if distributed:
         net = torch.nn.parallel.DistributedDataParallel(model)
@@ -173,19 +184,22 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
     ckpt_last = out / "last.pt"
     partial_epoch = None  # state of an epoch cut short by an interrupt (see TrainingInterrupted)
     if cfg.resume and ckpt_last.is_file():
-        ck = torch.load(ckpt_last, map_location="cpu", weights_only=False)
-        model.load_state_dict(ck["state_dict"])
-        opt.load_state_dict(ck["optimizer"])
+        ck = load_checkpoint(ckpt_last, require=RESUME_KEYS)
+        try:
+            model.load_state_dict(ck["state_dict"])
+            opt.load_state_dict(ck["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as exc:  # another model or config wrote it
+            raise CheckpointError(ckpt_last, f"does not fit this run's {cfg.model} model "
+                                             f"({type(exc).__name__}: {exc})") from None
         start_epoch, step, history = ck["epoch"] + 1, ck["step"], ck["history"]
         # total_steps follows this call's --epochs: resuming with more epochs stretches the cosine
         # (keeping the old total would train the extra epochs at lr 0)
         train_seconds, best = ck["train_seconds"], ck["best"]
         partial_epoch = ck.get("partial_epoch")
     if rank == 0:
-        (out / "config.json").write_text(json.dumps({**asdict(cfg), "preset": preset_name,
-                                                     "model_config": model.config,
-                                                     "n_parameters": sum(p.numel() for p in model.parameters()),
-                                                     "world_size": world}, indent=2) + "\n")
+        write_json(out / "config.json", {**asdict(cfg), "preset": preset_name, "model_config": model.config,
+                                         "n_parameters": sum(p.numel() for p in model.parameters()),
+                                         "world_size": world}, indent=2)
 
     def lr_at(s: int) -> float:
         # cosine over the run: over the steps, or over the wall-clock budget when one is given (the step
@@ -222,7 +236,7 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
             for b in range(first_batch, steps_per_epoch):
                 if interrupt.requested:  # finish the step in flight, save everything, then stop
                     if rank == 0:
-                        _atomic_torch_save({**checkpoint(epoch - 1), "partial_epoch": {
+                        save_checkpoint({**checkpoint(epoch - 1), "partial_epoch": {
                             "generator": gen.get_state(), "perm": perm, "next_batch": b,
                             "run_loss": run_loss, "run_n": run_n}}, ckpt_last)
                     raise TrainingInterrupted(ckpt_last, epoch + 1, step)
@@ -258,11 +272,11 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
             best = min(best, val["val_loss"])
             if rank == 0:
                 ck = checkpoint(epoch)
-                _atomic_torch_save(ck, ckpt_last)
+                save_checkpoint(ck, ckpt_last)
                 if is_best:
-                    _atomic_torch_save({k: ck[k] for k in ("model", "config", "preset", "state_dict", "epoch",
-                                                           "step", "history", "train_seconds")}, out / "best.pt")
-                (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+                    save_checkpoint({k: ck[k] for k in ("model", "config", "preset", "state_dict", "epoch",
+                                                        "step", "history", "train_seconds")}, out / "best.pt")
+                write_json(out / "history.json", history)
                 plot_curves(history, out / "curves.png", title=cfg.model)
                 prog.console.log(f"epoch {epoch + 1}: train {rec['train_loss']:.4f} val {val['val_loss']:.4f} "
                                  f"sym {val['val_symmetry_acc']:.3f} strict {val['val_acc_strict']:.3f} "
@@ -273,10 +287,10 @@ def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
                "samples_per_second": step * cfg.batch / max(train_seconds, 1e-9), "best_val_loss": best,
                "final": history[-1] if history else None}
     if rank == 0:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(out / "summary.json", summary, indent=2)
     dump = os.environ.get("REGPN_DUMP_RANK_WEIGHTS")
     if dump:  # lets the DDP test compare the ranks' weights after training
-        torch.save(model.state_dict(), Path(dump) / f"rank{rank}.pt")
+        save_checkpoint(dict(model.state_dict()), Path(dump) / f"rank{rank}.pt")
     if distributed:
         torch.distributed.barrier()
     return summary
@@ -301,12 +315,6 @@ def _validate(model, data, cfg: TrainConfig, preset) -> dict:
             "val_acc_loose": pm["acc_loose"]}
 
 
-def _atomic_torch_save(obj, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def plot_curves(history: list[dict], path: Path, title: str = "") -> None:
     """Train/validation loss and validation accuracies per epoch (PNG)."""
     import matplotlib
@@ -325,23 +333,15 @@ def plot_curves(history: list[dict], path: Path, title: str = "") -> None:
     ax[1].set_xlabel("epoch"); ax[1].set_ylabel("validation accuracy"); ax[1].set_ylim(0, 1); ax[1].legend()
     fig.suptitle(title)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_write(path) as handle:
+            fig.savefig(handle, format="png", dpi=90)
+    finally:
+        plt.close(fig)
 
 
-def main_torchrun() -> None:  # pragma: no cover - exercised via `torchrun -m regpn.train` in the DDP test
+if __name__ == "__main__":  # pragma: no cover - the old torchrun entry point
     import sys
 
-    from .cli import app
-
-    try:
-        app(["train", *sys.argv[1:]])
-    finally:
-        if torch.distributed.is_available() and torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main_torchrun()
+    sys.exit("regpn.train is a library module: run `torchrun --nproc-per-node N -m regpn train ...` "
+             "(or `regpn train ...`)")

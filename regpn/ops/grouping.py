@@ -2,14 +2,14 @@
 
 Index queries (:func:`ball_query`, :func:`knn`) run without gradient and with one intra-op
 thread (2-3x faster than two threads when the machine's other core is busy; see
-:func:`regpn.ops.sampling.single_thread`); :func:`index_points` and :func:`group` are
+:mod:`regpn.ops.sampling`, :func:`regpn.threads.thread_limit`); :func:`index_points` and :func:`group` are
 differentiable in the gathered values.
 """
 from __future__ import annotations
 
 import torch
 
-from .sampling import single_thread
+from ..threads import thread_limit
 
 __all__ = ["square_distance", "ball_query", "knn", "index_points", "group"]
 
@@ -49,7 +49,7 @@ def ball_query(radius: float, nsample: int, xyz: torch.Tensor, new_xyz: torch.Te
     Shapes: xyz (B, N, 3), new_xyz (B, S, 3) -> idx (B, S, nsample)
     """
     _check_xyz(xyz, new_xyz)
-    with single_thread():
+    with thread_limit(1, blas=False, openmp=False):
         N = xyz.shape[1]
         d2 = square_distance(new_xyz, xyz)
         k = min(nsample, N)
@@ -79,7 +79,7 @@ def knn(k: int, xyz: torch.Tensor, new_xyz: torch.Tensor) -> torch.Tensor:
     _check_xyz(xyz, new_xyz)
     if not 1 <= k <= xyz.shape[1]:
         raise ValueError(f"k must be in [1, N={xyz.shape[1]}], got {k}")
-    with single_thread():
+    with thread_limit(1, blas=False, openmp=False):
         return square_distance(new_xyz, xyz).topk(k, dim=-1, largest=False, sorted=True).indices
 
 

@@ -8,30 +8,11 @@ was busy.
 """
 from __future__ import annotations
 
-import contextlib
-from typing import Iterator
-
 import torch
 
-__all__ = ["farthest_point_sample", "single_thread"]
+from ..threads import thread_limit
 
-
-@contextlib.contextmanager
-def single_thread() -> Iterator[None]:
-    """Run the block with ``torch.set_num_threads(1)``, restoring the previous count after.
-
-    For loops of small ops, whose intra-op parallelism costs more than it gains under thread
-    contention. The thread count is process-wide: other Python threads running torch ops at
-    the same time see it too.
-    """
-    n = torch.get_num_threads()
-    if n > 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if n > 1:
-            torch.set_num_threads(n)
+__all__ = ["farthest_point_sample"]
 
 
 @torch.no_grad()
@@ -56,7 +37,7 @@ def farthest_point_sample(
 
     Shapes: xyz (B, N, 3), start () or (B,) -> idx (B, npoint)
     """
-    with single_thread():
+    with thread_limit(1, blas=False, openmp=False):
         return _fps(xyz, npoint, start)
 
 

@@ -1,4 +1,5 @@
-"""DistributedDataParallel training: 2 gloo processes (torchrun) for a few steps; both ranks end equal."""
+"""DistributedDataParallel training: 2 gloo processes (`torchrun -m regpn train`) for a few steps; both ranks
+end equal."""
 from __future__ import annotations
 
 import os
@@ -25,7 +26,7 @@ def test_torchrun_two_ranks_weights_equal(tmp_path):
     dump = tmp_path / "dump"
     dump.mkdir()
     env = {**os.environ, "REGPN_DUMP_RANK_WEIGHTS": str(dump), "OMP_NUM_THREADS": "1"}
-    cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "regpn.train",
+    cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "regpn", "train",
            "--model", "regpn_plus", "--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "1",
            "--batch", "8", "--threads", "1", "--model-kwargs",
            '{"width": 0.25, "npoint1": 16, "npoint2": 8, "nsample": 8}']

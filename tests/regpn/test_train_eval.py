@@ -131,8 +131,8 @@ def test_train_checkpoint_resume_and_predict(tiny_data, tmp_path, model):
     # determinism: same seed, same config -> same weights
     out2 = tmp_path / (model + "_b")
     train(TrainConfig(**{**cfg.__dict__, "out": str(out2)}), show_progress=False)
-    a = torch.load(out / "last.pt", weights_only=False)["state_dict"]
-    b = torch.load(out2 / "last.pt", weights_only=False)["state_dict"]
+    a = torch.load(out / "last.pt", weights_only=True)["state_dict"]
+    b = torch.load(out2 / "last.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     # resume continues from epoch 2 to 3
     s3 = train(TrainConfig(**{**cfg.__dict__, "epochs": 3, "resume": True}), show_progress=False)
@@ -171,8 +171,8 @@ def test_augmented_training_with_extra_data(tiny_data, tmp_path):
     assert s["steps"] == (2 * 60) // 16  # the extra folder's train split is added
     assert np.isfinite(s["final"]["val_loss"])
     train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False)
-    a = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["state_dict"]
-    b = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["state_dict"]
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["state_dict"]
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)  # augmentation is seeded
     with pytest.raises(ValueError, match="pool"):
         d = tmp_path / "nopool"
@@ -207,7 +207,7 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "continue with --resume" in err
-    ck = torch.load(out / "last.pt", weights_only=False)
+    ck = torch.load(out / "last.pt", weights_only=True)
     done = ck["epoch"] + 1  # finished epochs; partial_epoch holds the cut one
     assert "partial_epoch" in ck and 0 < done < target
     r = subprocess.run([*cmd, "--epochs", str(target), "--resume"], capture_output=True, text=True, timeout=300)
@@ -215,8 +215,22 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     ref = tmp_path / "ref"
     train(TrainConfig(model="regpn_plus", data=str(tiny_data), out=str(ref), epochs=target, batch=4, lr=3e-3,
                       seed=3, threads=1, points=128, model_kwargs=kw), show_progress=False)
-    a = torch.load(out / "last.pt", weights_only=False)
-    b = torch.load(ref / "last.pt", weights_only=False)
+    a = torch.load(out / "last.pt", weights_only=True)
+    b = torch.load(ref / "last.pt", weights_only=True)
     n_train = len(np.load(tiny_data / "train.npz")["params"])
     assert a["step"] == b["step"] == target * (n_train // 4) and "partial_epoch" not in a
     assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in b["state_dict"])
+
+
+def test_resume_from_another_models_checkpoint_is_a_checkpoint_error(tiny_data, tmp_path):
+    from regpn.errors import CheckpointError
+
+    base = dict(model="pointnet_mo", data=str(tiny_data), out=str(tmp_path / "r"), epochs=1, batch=16, threads=1,
+                points=128, model_kwargs=TINY["pointnet_mo"])
+    train(TrainConfig(**base), show_progress=False)
+    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)  # training state is plain data
+    assert ck["epoch"] == 0 and isinstance(ck["optimizer"]["state"], dict)
+    with pytest.raises(CheckpointError, match="does not fit this run's pointnet_mo model") as err:
+        train(TrainConfig(**{**base, "epochs": 2, "resume": True, "model_kwargs": {"width": 0.25}}),
+              show_progress=False)
+    assert "\n" not in str(err.value) and "last.pt" in str(err.value)
