@@ -146,9 +146,9 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     chain = build_chain(cfg)
     with thread_limit(threads):
         result = chain.run(ScanInput(points, normals), seed=int(seed), progress=progress)
-    out = result.output
+        out, check, retried = _guarded(chain, result.output, int(seed))
     build = out.build
-    metrics = _metrics(build, out.segmentation.points, chain.output)
+    metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
     timings = dict(result.timings)
     timings["total"] = time.perf_counter() - t0
     file = c.source if isinstance(cloud, (str, os.PathLike)) else None
@@ -169,7 +169,8 @@ def load_pipeline(pipeline: Any, overrides: dict | None = None):
     return cfg
 
 
-def _metrics(build, points, output) -> dict:
+def _metrics(build, points, output, check, retried: bool) -> dict:
+    from .assemble.guard import verdict
     from .csg.evaluate import is_solid
     from .metrics import coverage as coverage_of
 
@@ -179,8 +180,51 @@ def _metrics(build, points, output) -> dict:
     coverage = None
     if output.check_against_scan and valid:
         coverage = coverage_of(points, mesh, frac=output.coverage_frac)
+    fallback = m.get("fallback", False)
     return {
         "cd": m.get("cd_scan"), "coverage": coverage, "n_prims": int(build.tree.n_primitives), "valid": valid,
-        "fallback": m.get("fallback", False), "label_error": m.get("label_error"),
-        "n_candidates": m.get("n_candidates"),
+        "fallback": fallback, "label_error": m.get("label_error"), "n_candidates": m.get("n_candidates"),
+        "scan_to_fit": None if check is None else check.scan_to_fit,
+        "cd_hull": None if check is None else check.hull_cd,
+        "retried": retried, "verdict": verdict(check, coverage, fallback),
     }
+
+
+def _guarded(chain, out, seed: int):
+    """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
+    convex hull is assembled again without the free clusters' supershapes, and when that is no better the
+    hull is returned as ``fallback: "convex_hull"`` with a :class:`~csgfit.exceptions.FitWarning`.
+
+    Returns (Assembled, FitCheck or None, retried)."""
+    import warnings
+    from dataclasses import replace
+
+    from .assemble.build import chamfer_to_scan, hull_tree
+    from .assemble.guard import check_fit
+    from .csg.evaluate import mesh_of
+    from .exceptions import FitWarning
+    from .stages import Fitted
+
+    P = out.segmentation.points
+    check = check_fit(P, out.build.mesh, seed=seed)
+    if out.build.metrics.get("fallback"):
+        return out, check, False
+    if not check.worse_than_hull:
+        return out, check, False
+    if out.fits:
+        _, _, assemble, settings = chain.steps[-1]
+        again = assemble(Fitted(out.pre, out.segmentation, ()), settings, seed=seed, output=chain.output)
+        check2 = check_fit(P, again.build.mesh, seed=seed)
+        if not again.build.metrics.get("fallback") and not check2.worse_than_hull:
+            return again, check2, True
+    res = chain.output.mesh_resolution
+    tree = hull_tree(P)
+    mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
+               "cd_scan": chamfer_to_scan(mesh, P) / diag, "label_error": None}
+    warnings.warn(f"the fitted tree explained the scan worse than its convex hull (scan distance "
+                  f"{check.fit_cd:.4f} vs {check.hull_cd:.4f} of the diagonal); returned the hull instead",
+                  FitWarning, stacklevel=3)
+    build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
+    return replace(out, build=build), check_fit(P, mesh, seed=seed), bool(out.fits)

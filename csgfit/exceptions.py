@@ -36,8 +36,7 @@ __all__ = [
     "OutputError",
     "ConfigError",
     "TreeFormatError",
-    "EXIT_CODES",
-]
+    "EXIT_CODES", "FitWarning", "STRICT_FALLBACK_EXIT"]
 
 
 class CsgfitError(Exception):
@@ -93,6 +92,15 @@ class TreeFormatError(CsgfitError):
     """A ``tree.json`` that does not follow the CSG tree format."""
 
     exit_code = 7
+
+
+class FitWarning(UserWarning):
+    """A fit that is returned but is not what was asked for (the convex hull stood in for a tree that
+    explained the scan worse than it). The CLI prints it as one line; with ``--strict`` it is exit code 9."""
+
+
+#: Exit code of ``csgfit --strict`` when the result is a fallback, not a fitted tree.
+STRICT_FALLBACK_EXIT = 9
 
 
 #: Exit code of each error class, as in the table above.

@@ -1,0 +1,68 @@
+"""Never a wild result: a fitted tree is compared with the scan's convex hull before it is called a success.
+
+The comparison uses the symmetric scan distance (:func:`csgfit.assemble.build.chamfer_to_scan`: the mean of
+scan -> surface and surface samples -> nearest scan point, over the scan's diagonal): missing material raises the
+first half, extra material (a primitive far past the part) the second. A tree worse than the convex hull on it
+— and worse than the coverage tolerance — is rejected: the caller retries (the assembly without the free
+clusters' fitted supershapes), then falls back to the hull and says so. The verdict uses the one-sided scan ->
+surface distance (free of the sampling floor) and the coverage.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import surface_distance
+
+__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE"]
+
+#: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
+#: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
+WORSE_THAN_HULL_FLOOR = 0.01
+#: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
+GOOD_COVERAGE = 0.95
+GOOD_SCAN_DISTANCE = 0.005
+
+
+@dataclass(frozen=True)
+class FitCheck:
+    """Scan distances of the fit and of the convex hull, fractions of the scan diagonal: ``fit_cd`` /
+    ``hull_cd`` symmetric, ``scan_to_fit`` one-sided (scan -> fitted surface)."""
+
+    fit_cd: float
+    hull_cd: float
+    scan_to_fit: float
+
+    @property
+    def worse_than_hull(self) -> bool:
+        """The fit explains the scan worse than its convex hull (and worse than the coverage tolerance)."""
+        return self.fit_cd > max(self.hull_cd, WORSE_THAN_HULL_FLOOR)
+
+
+def check_fit(points, mesh, *, seed: int = 0) -> FitCheck:
+    """Compare a fitted mesh with the convex hull of ``points`` (see the module docstring).
+
+    An empty or missing mesh counts as infinitely far. Shapes: points (N, 3) -> FitCheck
+    """
+    import trimesh
+
+    from .build import chamfer_to_scan
+
+    P = np.asarray(points, dtype=np.float64)
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed) / diag
+    if mesh is None or len(mesh.faces) == 0:
+        return FitCheck(float("inf"), hull_cd, float("inf"))
+    return FitCheck(chamfer_to_scan(mesh, P, seed=seed) / diag, hull_cd,
+                    float(np.mean(surface_distance(mesh, P))) / diag)
+
+
+def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
+    """"fallback" (the hull or another stand-in was returned), "good" (coverage and scan distance within
+    :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`) or "poor"."""
+    if fallback:
+        return "fallback"
+    if check is None or coverage is None:
+        return "poor"
+    return "good" if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE else "poor"

@@ -1,0 +1,85 @@
+"""Never a wild result: solids past the scan are dropped, a tree worse than the hull falls back with a warning."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from csgfit import stages
+from csgfit.api import fit_primitives
+from csgfit.assemble import build_tree
+from csgfit.assemble.guard import WORSE_THAN_HULL_FLOOR, check_fit, verdict
+from csgfit.csg.tree import CSGTree
+from csgfit.exceptions import FitWarning
+from csgfit.primitives import Primitive
+from csgfit.scenes import make_scene, scan_scene
+
+
+def _reach(mesh, points) -> float:
+    """How far the mesh's bounding box reaches past the points' bounding box, over their diagonal."""
+    lo, hi = points.min(0), points.max(0)
+    b = mesh.bounds
+    return float(np.max(np.r_[b[1] - hi, lo - b[0]]) / np.linalg.norm(hi - lo))
+
+
+def test_check_fit_tells_a_box_from_a_wild_cylinder():
+    box = trimesh.creation.box((4.0, 2.0, 1.0))
+    pts = trimesh.sample.sample_surface(box, 5000, seed=0)[0]
+    good = check_fit(pts, box)
+    assert good.scan_to_fit < 1e-6 and good.fit_cd < 0.01 and not good.worse_than_hull
+    # the scan's top and bottom lie on its caps: scan -> surface alone would miss it; surface -> scan does not
+    wild = trimesh.creation.cylinder(radius=40.0, height=1.0)
+    bad = check_fit(pts, wild)
+    assert bad.fit_cd > 1.0 and bad.worse_than_hull
+    assert check_fit(pts, trimesh.Trimesh()).scan_to_fit == float("inf")
+    assert verdict(good, 1.0, False) == "good" and verdict(bad, 0.1, False) == "poor"
+    assert verdict(good, 1.0, "convex_hull") == "fallback" and WORSE_THAN_HULL_FLOOR == 0.01
+
+
+def test_a_free_primitive_far_beyond_the_scan_is_never_a_solid_of_the_tree():
+    pts, nrm = scan_scene(make_scene("box", 0), 4000, seed=0)
+    lo, hi = pts.min(0), pts.max(0)
+    centre, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+    huge = Primitive.cylinder(centre, (0, 0, 1), 5.0 * size, 0.5 * float(hi[2] - lo[2]))
+    idx = np.arange(len(pts))[pts[:, 2] > hi[2] - 1e-6][:50]  # its "cluster": a few points of the top face
+    res = build_tree(pts, nrm, (), free=[(huge, None, idx)], seed=0)
+    assert res.metrics["n_dropped_beyond_scan"] >= 1
+    assert _reach(res.mesh, pts) <= 0.03
+
+
+@pytest.mark.parametrize("kind", ["box", "l_bracket"])
+def test_stray_points_far_away_never_yield_a_primitive_beyond_the_margin(kind):
+    pts, nrm = scan_scene(make_scene(kind, 0), 8000, seed=0)
+    lo, hi = pts.min(0), pts.max(0)
+    d = float(np.linalg.norm(hi - lo))
+    stray = np.random.default_rng(1).uniform(lo - d, hi + d, (40, 3))  # 0.5 %, up to a diagonal away
+    fit = fit_primitives(np.r_[pts, stray], seed=0, threads=1)
+    assert _reach(fit.to_mesh(), pts) <= 0.03  # measured 0.0004 (box), 0.0013 (l_bracket)
+    assert fit.metrics["verdict"] == "good" and not fit.metrics["fallback"]
+
+
+def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
+    pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
+    lo, hi = pts.min(0), pts.max(0)
+    wild_tree = CSGTree.leaf(Primitive.sphere(0.5 * (lo + hi), 3.0 * float(np.linalg.norm(hi - lo))))
+
+    greedy = stages.STAGES["assemble"]["greedy_labelled"]
+
+    def wild(data, settings, *, seed, output):
+        out = greedy.run(data, settings, seed=seed, output=output)
+        from dataclasses import replace
+
+        return replace(out, build=replace(out.build, tree=wild_tree, mesh=wild_tree.to_trimesh()))
+
+    monkeypatch.setitem(stages.STAGES["assemble"], "greedy_labelled", stages.Stage(wild, greedy.settings))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
+    msgs = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
+    assert len(msgs) == 1 and "convex hull" in msgs[0] and "\n" not in msgs[0]
+    m = fit.metrics
+    assert m["fallback"] == "convex_hull" and m["verdict"] == "fallback" and m["valid"]
+    assert m["cd"] <= 1.05 * m["cd_hull"]  # the hull (as <= 32 half-spaces) came back
+    assert _reach(fit.to_mesh(), pts) <= 0.01
