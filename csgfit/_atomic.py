@@ -1,18 +1,19 @@
-"""Atomic file output: a reader never sees a half-written file, a failed write leaves no trace.
+"""Atomic file output with csgfit's errors: a reader never sees a half-written file, a failed write leaves no
+trace.
 
-Every csgfit output goes through here. The data is written to a temporary file in the
-destination's folder (same file system, so the final rename is atomic), flushed and fsynced,
-then moved over the destination with :func:`os.replace`. If anything fails, including a
-``KeyboardInterrupt``, the temporary file is removed and an existing file at the destination
-is left exactly as it was.
+Every csgfit output goes through here. The writing itself is :mod:`regpn.fileio` (temporary file in the
+destination's folder, fsync, :func:`os.replace`; on any failure, ``KeyboardInterrupt`` included, the temporary
+file is removed and an existing destination is left as it was); this module checks the destination first
+and turns the standard errors into :class:`~csgfit.exceptions.OutputError` with the path in the message.
 """
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 from pathlib import Path
 from typing import IO, Callable, Iterator
+
+from regpn import fileio
 
 from .exceptions import OutputError, ParameterError
 
@@ -49,16 +50,8 @@ def atomic_write(path: PathLike, mode: str = "wb", *, encoding: str | None = Non
     if not mode.startswith("w") or "a" in mode or "x" in mode:
         raise ParameterError(f"atomic_write mode must be a write mode such as 'wb' or 'w', got {mode!r}")
     dest = check_output_path(path)
-    fd, tmp = _make_temp(dest)
-    text = "b" not in mode
-    try:
-        with os.fdopen(fd, mode, encoding=(encoding or "utf-8") if text else None) as handle:
-            yield handle
-            _sync(handle, dest)
-        _commit(tmp, dest)
-    except BaseException:
-        _discard(tmp)
-        raise
+    with _output_errors(dest), fileio.atomic_write(dest, mode, encoding=encoding) as handle:
+        yield handle
 
 
 def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> Path:
@@ -85,23 +78,15 @@ def atomic_save(path: PathLike, writer_fn: Callable[[str], object]) -> Path:
     ------
     OutputError
         If the destination is not writable, ``writer_fn`` returns ``False`` or writes nothing
-        at ``tmp_path``. Exceptions raised by ``writer_fn`` propagate unchanged.
+        at ``tmp_path``, or an ``OSError`` occurs. Other exceptions of ``writer_fn`` propagate unchanged.
     """
     dest = check_output_path(path)
-    fd, tmp = _make_temp(dest)
-    os.close(fd)
-    try:
-        result = writer_fn(tmp)
+    with _output_errors(dest), fileio.atomic_path(dest) as tmp:
+        result = writer_fn(str(tmp))
         if result is False:
             raise OutputError(f"writing {str(dest)!r} failed: the writer reported failure")
-        if not os.path.isfile(tmp):
-            raise OutputError(f"writing {str(dest)!r} failed: the writer wrote no file at {tmp!r}")
-        with open(tmp, "rb+") as handle:
-            _sync(handle, dest)
-        _commit(tmp, dest)
-    except BaseException:
-        _discard(tmp)
-        raise
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise OutputError(f"writing {str(dest)!r} failed: the writer wrote nothing at {str(tmp)!r}")
     return Path(path)
 
 
@@ -131,56 +116,12 @@ def check_output_path(path: PathLike) -> Path:
 # helpers
 
 
-def _make_temp(dest: Path) -> tuple[int, str]:
-    """A new temporary file beside ``dest``; hidden, and ending with ``dest``'s suffix."""
+@contextlib.contextmanager
+def _output_errors(dest: Path) -> Iterator[None]:
+    """Report an ``OSError`` of the write (temporary file, flush, fsync, rename) as :class:`OutputError`."""
     try:
-        return tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.stem}.", suffix=f".tmp{dest.suffix}")
-    except OSError as exc:
-        raise OutputError(f"cannot create a file in {str(dest.parent)!r}: {exc.strerror or exc}") from None
-
-
-def _sync(handle: IO, dest: Path) -> None:
-    try:
-        handle.flush()
-        os.fsync(handle.fileno())
+        yield
+    except OutputError:
+        raise
     except OSError as exc:
         raise OutputError(f"writing {str(dest)!r} failed: {exc.strerror or exc}") from None
-
-
-def _commit(tmp: str, dest: Path) -> None:
-    """Give ``tmp`` the permissions a normally created file would get, then move it into place."""
-    try:
-        # mkstemp creates files as 0600; keep an existing file's mode, else honour the umask.
-        mode = dest.stat().st_mode & 0o7777 if dest.exists() else 0o666 & ~_umask()
-        os.chmod(tmp, mode)
-        os.replace(tmp, dest)
-    except OSError as exc:
-        raise OutputError(f"cannot move the finished file onto {str(dest)!r}: {exc.strerror or exc}") from None
-    _fsync_dir(dest.parent)
-
-
-def _discard(tmp: str) -> None:
-    with contextlib.suppress(OSError):
-        os.unlink(tmp)
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable; not every platform or file system allows it, which is harmless."""
-    with contextlib.suppress(OSError, AttributeError):
-        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def _umask() -> int:
-    # Reading the umask without changing it is only possible through /proc on Linux.
-    with contextlib.suppress(OSError, ValueError):
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
