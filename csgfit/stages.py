@@ -149,9 +149,12 @@ def _segmentation_settings(params: Mapping):
 
 
 def _fit_settings(params: Mapping):
-    from .fit import FitConfig
+    from .fit import FitConfig, load_regressor
 
-    return FitConfig(**params)
+    cfg = FitConfig(**params)
+    if "regressor" in cfg.multi_start:
+        load_regressor(str(cfg.weights))  # a bad checkpoint fails before any work (cached for the stage)
+    return cfg
 
 
 def _templates_settings(params: Mapping):

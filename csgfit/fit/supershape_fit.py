@@ -367,7 +367,9 @@ def load_regressor(weights: str = "default"):
         return regpn.load_default(str(weights))
     except FileNotFoundError as exc:
         raise ConfigError(f"fit.weights {weights!r}: {exc}") from None
-    except Exception as exc:  # a corrupt or foreign checkpoint
+    except regpn.CheckpointError as exc:  # unsafe, corrupt or foreign: its message names the file and why
+        raise ConfigError(f"fit.weights: {exc}") from None
+    except Exception as exc:  # anything else the model code raises on a foreign checkpoint
         raise ConfigError(f"fit.weights {weights!r} could not be loaded: {type(exc).__name__}: {exc}") from None
 
 
