@@ -186,13 +186,14 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "fallback": fallback, "label_error": m.get("label_error"), "n_candidates": m.get("n_candidates"),
         "scan_to_fit": None if check is None else check.scan_to_fit,
         "cd_hull": None if check is None else check.hull_cd,
+        "reach": None if check is None else check.reach,
         "retried": retried, "verdict": verdict(check, coverage, fallback),
     }
 
 
 def _guarded(chain, out, seed: int):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
-    convex hull is assembled again without the free clusters' supershapes, and when that is no better the
+    convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and when that is no better the
     hull is returned as ``fallback: "convex_hull"`` with a :class:`~csgfit.exceptions.FitWarning`.
 
     Returns (Assembled, FitCheck or None, retried)."""
@@ -209,13 +210,13 @@ def _guarded(chain, out, seed: int):
     check = check_fit(P, out.build.mesh, seed=seed)
     if out.build.metrics.get("fallback"):
         return out, check, False
-    if not check.worse_than_hull:
+    if not check.wild:
         return out, check, False
     if out.fits:
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, ()), settings, seed=seed, output=chain.output)
         check2 = check_fit(P, again.build.mesh, seed=seed)
-        if not again.build.metrics.get("fallback") and not check2.worse_than_hull:
+        if not again.build.metrics.get("fallback") and not check2.wild:
             return again, check2, True
     res = chain.output.mesh_resolution
     tree = hull_tree(P)
@@ -223,8 +224,9 @@ def _guarded(chain, out, seed: int):
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
                "cd_scan": chamfer_to_scan(mesh, P) / diag, "label_error": None}
-    warnings.warn(f"the fitted tree explained the scan worse than its convex hull (scan distance "
-                  f"{check.fit_cd:.4f} vs {check.hull_cd:.4f} of the diagonal); returned the hull instead",
-                  FitWarning, stacklevel=3)
+    why = (f"explained the scan worse than its convex hull (scan distance {check.fit_cd:.4f} vs "
+           f"{check.hull_cd:.4f} of the diagonal)" if check.worse_than_hull else
+           f"reached {check.reach:.2f} of the diagonal past the scan")
+    warnings.warn(f"the fitted tree {why}; returned the convex hull instead", FitWarning, stacklevel=3)
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
     return replace(out, build=build), check_fit(P, mesh, seed=seed), bool(out.fits)

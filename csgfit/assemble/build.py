@@ -26,7 +26,6 @@ from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
 from .labels import labelled_samples
 from .search import apply_sequence, search
-from .solids import beyond_extent
 
 __all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree"]
 
@@ -105,8 +104,6 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
               for prim, stats, idx in free]
     cands = generate_candidates(P, surfaces, frames, tol=tol, free=free_c, max_depths=cfg.max_depths,
                                 normals=Nn, cell_frames=cfg.cell_frames)
-    n_all = len(cands)
-    cands = [c for c in cands if c.role < 0 or beyond_extent(c, P) <= _reach(diag, tol)]
     timings["candidates"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -134,7 +131,7 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     label_err = float(np.sum(samples.weight[apply_sequence(inside, [s for s in steps]) != samples.inside])) \
         if steps and not fallback else float("nan")
     metrics = {
-        "n_candidates": len(cands), "n_dropped_beyond_scan": n_all - len(cands), "n_frames": len(frames), "n_components": res.components,
+        "n_candidates": len(cands), "n_frames": len(frames), "n_components": res.components,
         "label_error": (label_err / total_w) if np.isfinite(label_err) else None,
         "cd_scan": cd / diag if diag > 0 else cd, "fallback": fallback,
         "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)),
@@ -221,15 +218,6 @@ def hull_tree(points, max_planes: int = 32):
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
-#: A solid may reach past the scan's extent (in its own frame) by this fraction of the diagonal (and 3 tol):
-#: a primitive that does more is fitted to something else (stray points, a fillet's arc), never kept.
-_MAX_REACH_FRAC = 0.03
-
-
-def _reach(diag: float, tol: float) -> float:
-    return max(_MAX_REACH_FRAC * diag, 3.0 * tol)
-
-
 def _checked_tree(steps, cands, P, inside, samples, penalty, cfg, seed):
     """Evaluate; drop borderline primitives when the scan Chamfer distance drops; fall back to the hull.
 

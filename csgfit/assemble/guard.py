@@ -3,7 +3,9 @@
 The comparison uses the symmetric scan distance (:func:`csgfit.assemble.build.chamfer_to_scan`: the mean of
 scan -> surface and surface samples -> nearest scan point, over the scan's diagonal): missing material raises the
 first half, extra material (a primitive far past the part) the second. A tree worse than the convex hull on it
-— and worse than the coverage tolerance — is rejected: the caller retries (the assembly without the free
+— and worse than the coverage tolerance — is rejected, and so is a solid that reaches past the scan's bounding
+box by more than :data:`MAX_REACH_FRAC` of the diagonal (a primitive fitted to stray points or to a fillet's
+arc; primitives may reach further while an intersection trims them back): the caller retries (the assembly without the free
 clusters' fitted supershapes), then falls back to the hull and says so. The verdict uses the one-sided scan ->
 surface distance (free of the sampling floor) and the coverage.
 """
@@ -15,11 +17,14 @@ import numpy as np
 
 from ..geometry import surface_distance
 
-__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE"]
+__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "MAX_REACH_FRAC", "GOOD_COVERAGE",
+           "GOOD_SCAN_DISTANCE"]
 
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
 WORSE_THAN_HULL_FLOOR = 0.01
+#: The fitted solid may reach this far (fraction of the diagonal) past the scan's bounding box.
+MAX_REACH_FRAC = 0.03
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005
@@ -28,16 +33,23 @@ GOOD_SCAN_DISTANCE = 0.005
 @dataclass(frozen=True)
 class FitCheck:
     """Scan distances of the fit and of the convex hull, fractions of the scan diagonal: ``fit_cd`` /
-    ``hull_cd`` symmetric, ``scan_to_fit`` one-sided (scan -> fitted surface)."""
+    ``hull_cd`` symmetric, ``scan_to_fit`` one-sided (scan -> fitted surface); ``reach``: how far the fitted
+    solid's bounding box reaches past the scan's (fraction of the diagonal, <= 0 inside)."""
 
     fit_cd: float
     hull_cd: float
     scan_to_fit: float
+    reach: float
 
     @property
     def worse_than_hull(self) -> bool:
         """The fit explains the scan worse than its convex hull (and worse than the coverage tolerance)."""
         return self.fit_cd > max(self.hull_cd, WORSE_THAN_HULL_FLOOR)
+
+    @property
+    def wild(self) -> bool:
+        """Not to be returned as a fit: worse than the hull, or reaching far past the scan."""
+        return self.worse_than_hull or self.reach > MAX_REACH_FRAC
 
 
 def check_fit(points, mesh, *, seed: int = 0) -> FitCheck:
@@ -53,9 +65,11 @@ def check_fit(points, mesh, *, seed: int = 0) -> FitCheck:
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed) / diag
     if mesh is None or len(mesh.faces) == 0:
-        return FitCheck(float("inf"), hull_cd, float("inf"))
+        return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"))
+    lo, hi = np.asarray(mesh.bounds)
+    reach = float(np.max(np.r_[hi - P.max(0), P.min(0) - lo])) / diag
     return FitCheck(chamfer_to_scan(mesh, P, seed=seed) / diag, hull_cd,
-                    float(np.mean(surface_distance(mesh, P))) / diag)
+                    float(np.mean(surface_distance(mesh, P))) / diag, reach)
 
 
 def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:

@@ -10,14 +10,9 @@ from regpn import supershape as ss
 
 from ..fit import BOX_SHAPE, Start
 
-__all__ = ["Candidate", "box_candidate", "merge_offsets", "open_cavity", "beyond_extent"]
+__all__ = ["Candidate", "box_candidate", "merge_offsets", "open_cavity"]
 
 _CUBE = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T.astype(float)
-_ANGLES = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
-_RIMS = np.concatenate([np.c_[np.cos(_ANGLES), np.sin(_ANGLES), np.full(16, z)] for z in (-1.0, 1.0)])
-_POLES = np.array([v for v in np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1])).reshape(3, -1).T
-                   if np.any(v)], dtype=float)
-_POLES /= np.linalg.norm(_POLES, axis=1, keepdims=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,17 +43,6 @@ class Candidate:
             corners, _ = ss.mesh(self.shape, 32, 16)
         w = (corners * self.scale) @ self.rotation.T + self.translation
         return np.stack([w.min(0), w.max(0)])
-
-    def outline(self) -> np.ndarray:
-        """World points on the candidate's surface that bound it: a box's corners, a cylinder's rims (16 per
-        rim), a sphere's 26 axis and diagonal poles, a free shape's mesh vertices.
-
-        Shapes: -> (K, 3)
-        """
-        local = {"box": _CUBE, "cylinder": _RIMS, "sphere": _POLES}.get(self.kind)
-        if local is None:
-            local, _ = ss.mesh(self.shape, 32, 16)
-        return (local * self.scale) @ self.rotation.T + self.translation
 
     def as_start(self) -> Start:
         """The candidate as a refinement start."""
@@ -118,14 +102,3 @@ def merge_offsets(v, tol):
     groups.append(cur)
     return np.array([g[0] if len(g) == 1 else (min(g) if g[0] == v[0] else (max(g) if g[-1] == v[-1] else float(np.median(g))))
                      for g in groups])
-
-
-def beyond_extent(candidate: Candidate, points: np.ndarray) -> float:
-    """How far (scan units) the candidate reaches past the scan's extent along the candidate's own axes
-    (the scan's bounding box in the candidate's frame); <= 0 when it stays inside.
-
-    Shapes: points (N, 3) -> float
-    """
-    R = candidate.rotation
-    q, o = points @ R, candidate.outline() @ R
-    return float(max(np.max(o.max(0) - q.max(0)), np.max(q.min(0) - o.min(0))))

@@ -9,7 +9,6 @@ import trimesh
 
 from csgfit import stages
 from csgfit.api import fit_primitives
-from csgfit.assemble import build_tree
 from csgfit.assemble.guard import WORSE_THAN_HULL_FLOOR, check_fit, verdict
 from csgfit.csg.tree import CSGTree
 from csgfit.exceptions import FitWarning
@@ -36,17 +35,11 @@ def test_check_fit_tells_a_box_from_a_wild_cylinder():
     assert check_fit(pts, trimesh.Trimesh()).scan_to_fit == float("inf")
     assert verdict(good, 1.0, False) == "good" and verdict(bad, 0.1, False) == "poor"
     assert verdict(good, 1.0, "convex_hull") == "fallback" and WORSE_THAN_HULL_FLOOR == 0.01
-
-
-def test_a_free_primitive_far_beyond_the_scan_is_never_a_solid_of_the_tree():
-    pts, nrm = scan_scene(make_scene("box", 0), 4000, seed=0)
-    lo, hi = pts.min(0), pts.max(0)
-    centre, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
-    huge = Primitive.cylinder(centre, (0, 0, 1), 5.0 * size, 0.5 * float(hi[2] - lo[2]))
-    idx = np.arange(len(pts))[pts[:, 2] > hi[2] - 1e-6][:50]  # its "cluster": a few points of the top face
-    res = build_tree(pts, nrm, (), free=[(huge, None, idx)], seed=0)
-    assert res.metrics["n_dropped_beyond_scan"] >= 1
-    assert _reach(res.mesh, pts) <= 0.03
+    assert good.reach < 1e-3 and not good.wild and bad.reach > 5 and bad.wild
+    # a solid reaching past the scan is wild even where it explains the scan well (a ball over a box's top)
+    far = trimesh.util.concatenate([box, trimesh.creation.icosphere(radius=0.5).apply_translation((0, 0, 2.0))])
+    stray = check_fit(pts, far)
+    assert stray.reach > 0.03 and stray.wild
 
 
 @pytest.mark.parametrize("kind", ["box", "l_bracket"])
