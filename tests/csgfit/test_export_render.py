@@ -115,14 +115,31 @@ def _pixels(path):
     return img.shape, red.sum(), green.sum()
 
 
-def test_render_fit_shows_both(plate_mesh, tmp_path):
+def test_render_fit_shades_the_solid_and_colours_the_deviation(plate_mesh, tmp_path):
     import trimesh
 
-    pts, _ = trimesh.sample.sample_surface(plate_mesh, 20_000, seed=0)
-    path = render_fit(pts, plate_mesh, tmp_path / "fit.png", views=3, title="plate")
-    shape, red, green = _pixels(path)
-    assert shape[1] > 2.5 * shape[0]  # three views side by side
-    assert red > 500 and green > 500
+    pts, nrm = trimesh.sample.sample_surface(plate_mesh, 20_000, seed=0)
+    pts = pts + 0.02 * np.linalg.norm(plate_mesh.extents) * plate_mesh.face_normals[nrm]  # 2 % outside the fit
+    path = render_fit(pts, plate_mesh, tmp_path / "fit.png", views=3, title="plate", units="mm")
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    assert img.shape[1] > 1.2 * img.shape[0]  # three views side by side, two rows
+    top, bottom = img[: img.shape[0] // 2], img[img.shape[0] // 2:]
+    green = (top[..., 1] > 100) & (top[..., 0] < 110) & (top[..., 2] < 110)
+    red = (bottom[..., 0] > 150) & (bottom[..., 1] < 120) & (bottom[..., 2] < 120)
+    assert green.sum() > 20_000 and red.sum() > 500  # shaded solid on top; points outside the fit are red
+
+
+def test_shaded_image_shows_a_hole_from_above(plate_mesh):
+    from csgfit.render import shaded_image
+
+    img = shaded_image(plate_mesh, azim=0.0, elev=89.9, size=200)
+    assert img.shape == (200, 200, 3) and 0.0 <= img.min() and img.max() <= 1.0
+    solid = np.any(img < 0.99, axis=2)
+    assert 0.2 < solid.mean() < 0.95  # the plate fills part of the frame; the background stays white
+    hole_pixels = (~solid)[40:160, 40:160].sum()  # inside the plate's outline: the holes let the light through
+    assert hole_pixels > 20
 
 
 def test_render_points_and_errors(tmp_path):
