@@ -5,12 +5,14 @@ primitives with union, difference and intersection: a box, a plate with holes, a
 bracket, a shaft with a collar, a pipe tee, a block with a pocket, a rounded block and a sphere on a
 box. :func:`make_scene` builds one, :func:`scan_scene` samples a point cloud from it (noise,
 outliers, partial views, non-uniform density) and :func:`write_scenes` writes a benchmark folder
-with the ground truth.
+with the ground truth. The virtual scanner (:func:`virtual_scan`, scanner-like clouds: views, occlusion,
+grazing losses, range noise, registration error, stray points) lives in :mod:`csgfit.scanner` and is
+re-exported here.
 """
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -21,9 +23,11 @@ from .csg.tree import CSGTree
 from .exceptions import OutputError, ParameterError
 from .geometry import raycasting_scene
 from .primitives import Primitive
+from .scanner import SCANNER_PRESETS, ScannerConfig, VirtualScan, part_pose, scanner_preset, virtual_scan
 
 __all__ = ["Scene", "SCENE_KINDS", "SCENE_PRIMITIVES", "make_scene", "random_scene", "scan_scene",
-           "write_scene", "write_scenes"]
+           "write_scene", "write_scenes", "posed_tree", "ScannerConfig", "VirtualScan", "SCANNER_PRESETS",
+           "scanner_preset", "part_pose", "virtual_scan"]
 
 _Z = (0.0, 0.0, 1.0)
 _X = (1.0, 0.0, 0.0)
@@ -253,10 +257,13 @@ def scan_scene(scene: "Scene | object", n_points: int = 20000, seed: int = 0, no
 
 
 def write_scene(scene: Scene, out_dir: str | os.PathLike, *, n_points: int = 20000, seed: int | None = None,
-                **scan_kwargs) -> Path:
+                scanner: ScannerConfig | None = None, **scan_kwargs) -> Path:
     """Write ``<out_dir>/<name>/{scan.ply, mesh.ply, tree.json}``; returns the scene folder.
 
-    ``seed`` (default: the scene's seed) and ``scan_kwargs`` go to :func:`scan_scene`.
+    ``seed`` (default: the scene's seed) and ``scan_kwargs`` go to :func:`scan_scene`. With ``scanner`` the
+    scan comes from :func:`virtual_scan` instead (about ``n_points`` points, xyz only) and ``mesh.ply`` and
+    ``tree.json`` hold the ground truth in the scan's frame (:func:`posed_tree`); ``scan_kwargs`` must then
+    be empty.
     """
     from .csg.serialize import InputSummary, write_tree_json
     from .export import export_mesh
@@ -268,23 +275,32 @@ def write_scene(scene: Scene, out_dir: str | os.PathLike, *, n_points: int = 200
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"cannot create scene folder {str(folder)!r}: {exc.strerror or exc}") from None
-    pts, nrm = scan_scene(scene, n_points, seed=seed, **scan_kwargs)
-    write_cloud(folder / "scan.ply", pts, nrm)
-    export_mesh(scene.mesh, folder / "mesh.ply")
     config = {"kind": scene.kind, "scene_seed": scene.seed, "n_points": n_points, **scan_kwargs}
-    metrics = {"n_prims": scene.tree.n_primitives, "volume": float(scene.mesh.volume),
-               "area": float(scene.mesh.area)}
-    write_tree_json(folder / "tree.json", scene.tree, input=InputSummary.from_points(pts, "scan.ply"),
+    tree, mesh = scene.tree, scene.mesh
+    if scanner is None:
+        pts, nrm = scan_scene(scene, n_points, seed=seed, **scan_kwargs)
+    else:
+        if scan_kwargs:
+            raise ParameterError(f"scanner scans take no scan_scene options, got {', '.join(sorted(scan_kwargs))}")
+        scan = virtual_scan(scene.mesh, replace(scanner, points=int(n_points)), seed)
+        pts, nrm, mesh, tree = scan.points, None, scan.mesh, posed_tree(scene.tree, scan)
+        config.update(scanner=scan.config.to_dict(), pose=scan.pose.tolist(), scale=scan.scale)
+    write_cloud(folder / "scan.ply", pts, nrm)
+    export_mesh(mesh, folder / "mesh.ply")
+    metrics = {"n_prims": tree.n_primitives, "volume": float(mesh.volume), "area": float(mesh.area)}
+    write_tree_json(folder / "tree.json", tree, input=InputSummary.from_points(pts, "scan.ply"),
                     metrics=metrics, pipeline={"name": "scenes", "config": config}, seed=seed)
     return folder
 
 
 def write_scenes(n: int, seed: int, out_dir: str | os.PathLike, *, n_points: int = 20000,
-                 random_pose: bool = False, progress: bool = True, **scan_kwargs) -> list[Path]:
+                 random_pose: bool = False, progress: bool = True, scanner: ScannerConfig | None = None,
+                 **scan_kwargs) -> list[Path]:
     """Write ``n`` random scenes (distinct seeds drawn from ``seed``) under ``out_dir``; returns their folders.
 
-    ``scan_kwargs`` (noise, outliers, n_views, density) go to :func:`scan_scene`. A rich progress bar
-    is shown on stderr unless ``progress`` is False.
+    ``scan_kwargs`` (noise, outliers, n_views, density) go to :func:`scan_scene`; ``scanner`` scans with
+    :func:`virtual_scan` instead (see :func:`write_scene`). A rich progress bar is shown on stderr unless
+    ``progress`` is False.
     """
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -300,9 +316,16 @@ def write_scenes(n: int, seed: int, out_dir: str | os.PathLike, *, n_points: int
         for s in seeds:
             scene = random_scene(int(s), random_pose=random_pose)
             bar.update(task, description=scene.name)
-            folders.append(write_scene(scene, out_dir, n_points=n_points, **scan_kwargs))
+            folders.append(write_scene(scene, out_dir, n_points=n_points, scanner=scanner, **scan_kwargs))
             bar.advance(task)
     return folders
+
+
+def posed_tree(tree: CSGTree, scan: VirtualScan) -> CSGTree:
+    """The ground-truth tree of a scanned part in the scan's frame: scaled by ``scan.scale``, then posed."""
+    s = scan.scale
+    scaled = tree.map_primitives(lambda p: replace(p, translation=p.translation * s, scale=p.scale * s))
+    return scaled.transformed(scan.pose[:3, :3], scan.pose[:3, 3])
 
 
 # ---------------------------------------------------------------------------------------------
