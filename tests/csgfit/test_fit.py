@@ -158,5 +158,6 @@ def test_fit_weights_setting_is_honoured(tmp_path):
         load_regressor(str(tmp_path / "missing.pt"))
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="could not be loaded"):
+    with pytest.raises(ConfigError, match="bad.pt: not a readable torch checkpoint") as info:
         load_regressor(str(bad))
+    assert str(info.value).count("bad.pt") == 1 and "\n" not in str(info.value)
