@@ -1,10 +1,12 @@
-"""Export fitted solids: triangle meshes (STL, PLY, OBJ, GLB, OFF) and OpenSCAD programs.
+"""Export fitted solids: triangle meshes (STL, PLY, OBJ, GLB, OFF), parametric OpenSCAD programs and
+(through :mod:`csgfit.step`, the optional ``cad`` extra) STEP files of exact B-rep solids.
 
 Every file is written atomically through :mod:`csgfit._atomic`.
 """
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +18,10 @@ from .csg.tree import CSGTree
 from .exceptions import CsgfitError, OutputError, ParameterError
 from .primitives import Primitive
 
-__all__ = ["MESH_FORMATS", "export_mesh", "export_scad", "scad_program"]
+__all__ = ["MESH_FORMATS", "EXACT_EXPONENT", "export_mesh", "export_scad", "export_step", "scad_program", "exact_kind"]
 
+#: Smallest flat-face exponent of a box or cylinder written as the exact solid (:func:`exact_kind`).
+EXACT_EXPONENT = 50.0
 #: Mesh file extensions -> trimesh file type.
 MESH_FORMATS: dict[str, str] = {".stl": "stl", ".ply": "ply", ".obj": "obj", ".glb": "glb", ".off": "off"}
 
@@ -59,28 +63,77 @@ def export_mesh(mesh_or_tree: Any, path: str | os.PathLike, *, n_theta: int = 12
     return atomic_save(path, write)
 
 
-def export_scad(tree: "CSGTree | Primitive", path: str | os.PathLike, *, n_theta: int = 64,
-                n_phi: int = 32) -> Path:
+def export_scad(tree: "CSGTree | Primitive", path: str | os.PathLike, *, parametric: bool = True,
+                n_theta: int = 64, n_phi: int = 32) -> Path:
     """Write the tree as an OpenSCAD program (see :func:`scad_program`); returns the path."""
-    return atomic_write_text(path, scad_program(tree, n_theta=n_theta, n_phi=n_phi))
+    return atomic_write_text(path, scad_program(tree, parametric=parametric, n_theta=n_theta, n_phi=n_phi))
 
 
-def scad_program(tree: "CSGTree | Primitive", *, n_theta: int = 64, n_phi: int = 32) -> str:
-    """OpenSCAD source: ``union() / difference() / intersection()`` blocks with one
-    ``multmatrix(m) polyhedron(points, faces)`` per primitive.
+def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_theta: int = 64, n_phi: int = 32) -> str:
+    """OpenSCAD source of the tree: one module per primitive, then the tree as ``union() / difference() /
+    intersection()`` blocks calling them.
 
-    Points are the unit (local-frame) supershape mesh; ``multmatrix`` holds ``[R diag(s) | t]``.
-    OpenSCAD wants faces listed clockwise when seen from outside, so the outward
-    (counter-clockwise) winding of the mesh is reversed.
+    With ``parametric`` (default) boxes, cylinders and spheres (:func:`exact_kind`) are ``cube`` /
+    ``cylinder`` / ``sphere`` with their dimensions in variables (``box_1_size``, ``cylinder_2_r``,
+    ``cylinder_2_h``, ``sphere_3_r``) inside ``multmatrix(<name>_pose)``, the rigid pose ``[R | t]``; a
+    comment above each gives its dimensions and position in the scan's units. Elliptic cylinders and
+    ellipsoids are the unit shape under ``scale``. Free-form supershapes (and every primitive when
+    ``parametric`` is False) are ``multmatrix(<name>_pose) polyhedron(points, faces)`` with the unit
+    (local-frame) supershape mesh at ``n_theta`` x ``n_phi`` and ``<name>_pose`` = ``[R diag(s) | t]``.
+    OpenSCAD wants faces listed clockwise when seen from outside, so the outward (counter-clockwise)
+    winding of the mesh is reversed. ``$fn = n_theta`` sets the facets OpenSCAD renders circles with.
     """
     if isinstance(tree, Primitive):
         tree = CSGTree.leaf(tree)
     if not isinstance(tree, CSGTree):
         raise ParameterError(f"export_scad expects a CSGTree or Primitive, got {type(tree).__name__}")
+    prims = tree.primitives()
+    kinds = [exact_kind(p) if parametric else None for p in prims]
+    names = [_scad_name(p, k, i) for i, (p, k) in enumerate(zip(prims, kinds), 1)]
+    n_exact = sum(k is not None for k in kinds)
+    decimals = _comment_decimals(prims)
     lines = [f"// csgfit CSG tree: {tree.expression()}",
-             f"// {tree.n_primitives} supershape primitive(s), meshed at {n_theta} x {n_phi}", ""]
-    _scad_node(tree, tree.root, 0, lines, n_theta, n_phi)
+             f"// {len(prims)} primitive(s): {n_exact} parametric (cube / cylinder / sphere), "
+             f"{len(prims) - n_exact} polyhedron (supershape meshed at {n_theta} x {n_phi}); "
+             "lengths in the scan's units",
+             f"$fn = {int(n_theta)};", ""]
+    for prim, kind, name in zip(prims, kinds, names):
+        lines += _scad_module(prim, kind, name, decimals, n_theta, n_phi) + [""]
+    _scad_node(tree, tree.root, 0, lines, iter(names))
     return "\n".join(lines) + "\n"
+
+
+def exact_kind(prim: Primitive) -> str | None:
+    """``"box"``, ``"cylinder"`` or ``"sphere"`` when the primitive's supershape is that solid in its local
+    frame (the cube [-1, 1]^3, the unit-radius cylinder with z in [-1, 1], the unit sphere), else None.
+
+    Flat faces count as exact from the exponent :data:`EXACT_EXPONENT` on: the template's 100 leaves the box
+    0.05 % of its volume short of the cube, the cylinder 0.03 % (rounded edges and corners); CAD output
+    (STEP, parametric OpenSCAD) writes the exact solid. The kind label is not consulted: a rounded box or a
+    free shape is never exact, a "supershape" with a box's parameters is a box.
+    """
+    m, n1, n2, n3, big_m, big_n1, big_n2, big_n3, a, b = (float(v) for v in prim.shape)
+    if a != 1.0 or b != 1.0:
+        return None
+    circle = (n1, n2, n3) == (2.0, 2.0, 2.0)  # r = 1 for every m
+    square = m == 4.0 and n1 == n2 == n3 >= EXACT_EXPONENT
+    flat = big_m == 4.0 and big_n1 == big_n2 == big_n3 >= EXACT_EXPONENT
+    if square and flat:
+        return "box"
+    if circle and flat:
+        return "cylinder"
+    if circle and (big_n1, big_n2, big_n3) == (2.0, 2.0, 2.0):
+        return "sphere"
+    return None
+
+
+def __getattr__(name: str):
+    # export_step lives in csgfit.step (OpenCASCADE, the optional cad extra); reachable from here as well
+    if name == "export_step":
+        from .step import export_step
+
+        return export_step
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -102,26 +155,95 @@ def _as_trimesh(obj: Any, n_theta: int, n_phi: int):
                          f"got {type(obj).__name__}")
 
 
-def _scad_node(tree: CSGTree, node: int, level: int, out: list[str], n_theta: int, n_phi: int) -> None:
+def _scad_node(tree: CSGTree, node: int, level: int, out: list[str], names) -> None:
     pad = "  " * level
     if tree.is_leaf(node):
-        prim = tree.graph.nodes[node]["primitive"]
-        out.append(pad + f"// {prim.kind}" + (f" {prim.name}" if prim.name else ""))
-        out.append(pad + _scad_primitive(prim, n_theta, n_phi))
+        out.append(pad + f"{next(names)}();")
         return
     out.append(pad + f"{tree.op(node)}() {{")
     for child in tree.children(node):
-        _scad_node(tree, child, level + 1, out, n_theta, n_phi)
+        _scad_node(tree, child, level + 1, out, names)
     out.append(pad + "}")
 
 
-def _scad_primitive(prim: Primitive, n_theta: int, n_phi: int) -> str:
-    verts, faces = prim.to_mesh(n_theta, n_phi, local=True)
-    affine = np.hstack([prim.matrix * prim.scale, prim.translation[:, None]])
-    rows = ", ".join(_scad_vec(r) for r in np.vstack([affine, [0.0, 0.0, 0.0, 1.0]]))
-    points = ", ".join(_scad_vec(v) for v in verts)
-    tris = ", ".join("[%d, %d, %d]" % (f[0], f[2], f[1]) for f in faces)  # reversed: clockwise from outside
-    return f"multmatrix(m = [{rows}]) polyhedron(points = [{points}], faces = [{tris}], convexity = 4);"
+def _scad_name(prim: Primitive, kind: str | None, index: int) -> str:
+    """Module / variable stem: the exact kind (else the label) and the pre-order index, then the name."""
+    label = re.sub(r"\W+", "_", prim.name).strip("_")
+    return f"{kind or prim.kind}_{index}" + (f"_{label}" if label else "")
+
+
+def _scad_module(prim: Primitive, kind: str | None, name: str, decimals: int, n_theta: int,
+                 n_phi: int) -> list[str]:
+    """Comment, variables and the one-line module of a primitive."""
+    sx, sy, sz = (float(v) for v in prim.scale)
+    where = f"at ({_dims(prim.translation, decimals, ', ')}){_rotation_text(prim.rotation)}"
+    label = f" {prim.name!r}" if prim.name else ""
+    if kind is None:
+        verts, faces = prim.to_mesh(n_theta, n_phi, local=True)
+        points = ", ".join(_scad_vec(v) for v in verts)
+        tris = ", ".join("[%d, %d, %d]" % (f[0], f[2], f[1]) for f in faces)  # reversed: clockwise from outside
+        shape = ", ".join(_scad_num(v) for v in prim.shape)
+        return [f"// {prim.kind}{label} half-extents {_dims(prim.scale, decimals, ' x ')} {where}",
+                f"// supershape [m, n1, n2, n3, M, N1, N2, N3, a, b] = [{shape}]",
+                f"{name}_pose = {_scad_matrix(prim, scaled=True)};",
+                f"module {name}() multmatrix({name}_pose) polyhedron(points = [{points}], "
+                f"faces = [{tris}], convexity = 4);"]
+    head = [f"{name}_pose = {_scad_matrix(prim, scaled=False)};"]
+    if kind == "box":
+        size = 2.0 * prim.scale
+        return [f"// box{label} {_dims(size, decimals, ' x ')} {where}",
+                f"{name}_size = {_scad_vec(size)};", *head,
+                f"module {name}() multmatrix({name}_pose) cube(size = {name}_size, center = true);"]
+    if kind == "cylinder":
+        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        h = f"{name}_h = {_scad_num(2.0 * sz)};"
+        if sx == sy:
+            return [f"// cylinder{label} r={_dim(sx, decimals)} h={_dim(2 * sz, decimals)} {where}, "
+                    f"axis ({axis})", f"{name}_r = {_scad_num(sx)};", h, *head,
+                    f"module {name}() multmatrix({name}_pose) cylinder(r = {name}_r, h = {name}_h, center = true);"]
+        return [f"// elliptic cylinder{label} rx={_dim(sx, decimals)} ry={_dim(sy, decimals)} "
+                f"h={_dim(2 * sz, decimals)} {where}, axis ({axis})",
+                f"{name}_radii = {_scad_vec([sx, sy])};", h, *head,
+                f"module {name}() multmatrix({name}_pose) scale([{name}_radii[0], {name}_radii[1], 1]) "
+                f"cylinder(r = 1, h = {name}_h, center = true);"]
+    if sx == sy == sz:
+        return [f"// sphere{label} r={_dim(sx, decimals)} {where}", f"{name}_r = {_scad_num(sx)};", *head,
+                f"module {name}() multmatrix({name}_pose) sphere(r = {name}_r);"]
+    return [f"// ellipsoid{label} radii {_dims(prim.scale, decimals, ' x ')} {where}",
+            f"{name}_radii = {_scad_vec(prim.scale)};", *head,
+            f"module {name}() multmatrix({name}_pose) scale({name}_radii) sphere(r = 1);"]
+
+
+def _scad_matrix(prim: Primitive, *, scaled: bool) -> str:
+    """multmatrix of the pose: ``[R | t]`` or ``[R diag(s) | t]`` with the row [0, 0, 0, 1]."""
+    linear = prim.matrix * prim.scale if scaled else prim.matrix
+    affine = np.vstack([np.hstack([linear, prim.translation[:, None]]), [0.0, 0.0, 0.0, 1.0]])
+    return "[" + ", ".join(_scad_vec(r) for r in affine) + "]"
+
+
+def _rotation_text(q: np.ndarray) -> str:
+    """``, rotated 30.0 deg about (0.000, 0.000, 1.000)`` of a unit quaternion (w, x, y, z); "" for none."""
+    w, xyz = float(q[0]), np.asarray(q[1:], dtype=np.float64)
+    sin_half = float(np.linalg.norm(xyz))
+    angle = float(np.degrees(2.0 * np.arctan2(sin_half, w)))
+    if sin_half < 1e-12 or abs(angle) < 0.05:
+        return ""
+    return f", rotated {angle:.1f} deg about ({_dims(xyz / sin_half, 3, ', ')})"
+
+
+def _comment_decimals(prims: list[Primitive]) -> int:
+    """Decimals of the dimensions in comments: three significant digits of the tree's size, at least two."""
+    size = max(float(np.max(p.scale)) for p in prims) * 2.0
+    return int(np.clip(2 - np.floor(np.log10(size)), 2, 8)) if size > 0 else 2
+
+
+def _dim(x: float, decimals: int) -> str:
+    text = f"{float(x):.{decimals}f}"
+    return text.lstrip("-") if float(text) == 0.0 else text
+
+
+def _dims(v, decimals: int, sep: str) -> str:
+    return sep.join(_dim(x, decimals) for x in v)
 
 
 def _scad_vec(v) -> str:

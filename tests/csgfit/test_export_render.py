@@ -1,14 +1,12 @@
-"""Mesh and OpenSCAD export, quick-look rendering."""
+"""Mesh export, quick-look rendering (OpenSCAD: test_export_scad.py, STEP: test_export_step.py)."""
 from __future__ import annotations
-
-import re
 
 import numpy as np
 import pytest
 
 from csgfit.csg import CSGTree, mesh_of
 from csgfit.exceptions import CsgfitError, OutputError, ParameterError
-from csgfit.export import MESH_FORMATS, export_mesh, export_scad, scad_program
+from csgfit.export import MESH_FORMATS, export_mesh
 from csgfit.primitives import Primitive
 from csgfit.render import render_fit, render_points
 
@@ -59,50 +57,7 @@ def test_export_mesh_errors(plate_mesh, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-# ------------------------------------------------------------------ OpenSCAD
-def _polyhedra(text):
-    """(matrix (4, 4), points (V, 3), faces (F, 3)) of every multmatrix/polyhedron statement."""
-    out = []
-    pattern = r"multmatrix\(m = (\[.*?\]\])\) polyhedron\(points = (\[.*?\]\]), faces = (\[.*?\]\])"
-    for m, pts, faces in re.findall(pattern, text):
-        out.append((np.array(eval(m)), np.array(eval(pts)), np.array(eval(faces))))
-    return out
-
-
-def test_scad_program_structure(plate, tmp_path):
-    path = export_scad(plate, tmp_path / "part.scad")
-    text = path.read_text()
-    for a, b in ("{}", "[]", "()"):
-        depth = np.cumsum([1 if c == a else -1 if c == b else 0 for c in text])
-        assert depth[-1] == 0 and depth.min() >= 0
-    assert text.count("polyhedron(") == plate.n_primitives == 4
-    assert text.count("multmatrix(") == plate.n_primitives
-    assert text.count("union() {") == 1 and text.count("difference() {") == 1
-    assert text.count("intersection()") == 0
-    assert all(line.rstrip().endswith((";", "{", "}")) or line.lstrip().startswith("//") or not line.strip()
-               for line in text.splitlines())
-
-
-def test_scad_geometry_and_clockwise_winding(plate):
-    """multmatrix * points reproduces the world mesh; faces are clockwise seen from outside."""
-    polys = _polyhedra(scad_program(plate, n_theta=32, n_phi=16))
-    assert len(polys) == plate.n_primitives
-    for prim, (mat, pts, faces) in zip(plate.primitives(), polys):
-        world = pts @ mat[:3, :3].T + mat[:3, 3]
-        verts, ref_faces = prim.to_mesh(32, 16)
-        np.testing.assert_allclose(world, verts, atol=1e-6 * np.abs(verts).max())
-        assert np.array_equal(faces, ref_faces[:, ::-1][:, [2, 0, 1]]) or np.array_equal(
-            faces[:, [0, 2, 1]], ref_faces)
-        tri = world[faces]
-        signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
-        assert signed == pytest.approx(-prim.to_trimesh(32, 16).volume, rel=1e-6)  # inward by right-hand rule
-
-
-def test_scad_of_single_primitive():
-    text = scad_program(Primitive.sphere([0, 0, 0], 1))
-    assert text.count("polyhedron(") == 1 and "union" not in text
-    with pytest.raises(ParameterError):
-        scad_program("box")
+# OpenSCAD output: tests/csgfit/test_export_scad.py
 
 
 # ------------------------------------------------------------------ rendering

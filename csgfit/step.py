@@ -1,0 +1,478 @@
+"""STEP export: the CSG tree as one exact B-rep solid, built and combined in OpenCASCADE.
+
+Boxes, cylinders and spheres (:func:`csgfit.export.exact_kind`) become OpenCASCADE's analytic
+primitives (``BRepPrimAPI_MakeBox`` / ``MakeCylinder`` / ``MakeSphere``) in the primitive's local
+frame, moved into the world by its pose ``p = R (s * local) + t``:
+
+* box: the cube [-1, 1]^3 scaled per axis, so the full edge lengths are ``2 * scale``;
+* cylinder: radius ``scale[0]``, height ``2 * scale[2]`` along local z; unequal ``scale[0]`` and
+  ``scale[1]`` give an elliptic cylinder (an extruded ``gp_Elips``, still analytic);
+* sphere: radius ``scale[0]``; unequal scales give an ellipsoid, the sphere put through the affine map
+  with ``BRepBuilderAPI_GTransform`` (an exact rational B-spline surface).
+
+Every other supershape (rounded boxes, free shapes) is ``freeform="bspline"`` (default): one bicubic
+B-spline surface interpolating the supershape on its (θ, φ) grid, periodic in θ and closed at the two
+poles, or ``freeform="faceted"``: the primitive's triangle mesh as a solid of planar faces. On the
+rounded box (n = 8) at 128 x 64 the B-spline solid's volume is within 1.5e-6 of the supershape's exact
+volume, the faceted one (the mesh) 1.6e-3 short; the B-spline file is ~1 MB, the faceted one ~20 MB and
+~20 times slower to build (measured, tests/csgfit/test_export_step.py).
+
+The tree's booleans are ``BRepAlgoAPI_Fuse`` / ``Cut`` / ``Common``; faces split by them are merged
+again (``ShapeUpgrade_UnifySameDomain``). :func:`export_step` reads the file back before it replaces
+the destination and compares it with what was built and with the tree's mesh, so a boolean that
+OpenCASCADE got wrong becomes an error, not a file. Lengths are written as they are in the tree (the
+scan's units), labelled millimetres, STEP's default unit.
+
+OpenCASCADE comes from the ``cad`` extra (``pip install csgfit[cad]``, the ``cadquery-ocp-novtk``
+wheel) and is imported only when a function here is called.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._atomic import atomic_save
+from .csg.tree import CSGTree
+from .exceptions import CsgfitError, OutputError, ParameterError
+from .primitives import Primitive
+
+__all__ = ["export_step", "tree_solid", "primitive_solid", "read_step", "solid_check", "SolidCheck",
+           "FREEFORM_METHODS"]
+
+#: How free-form supershapes become B-rep solids.
+FREEFORM_METHODS: tuple[str, ...] = ("bspline", "faceted")
+#: Strip faces narrower than this fraction of the diagonal are removed from a boolean's result.
+_SMALL_FACE = 1e-6
+#: verify: the volume read back against the built one; against the mesh, relative and as a share of the primitives.
+_READ_BACK, _MESH_RELATIVE, _MESH_OF_PRIMITIVES = 1e-5, 0.02, 1e-3
+#: Relative accuracy asked of OpenCASCADE's volume integration (:func:`solid_check`).
+_VOLUME_EPS = 1e-8
+_INSTALL_HINT = "pip install 'csgfit[cad]' (the cadquery-ocp-novtk wheel)"
+
+
+def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freeform: str = "bspline",
+                n_theta: int = 128, n_phi: int = 64, verify: bool = True) -> Path:
+    """Write the tree's solid as a STEP file (AP214, exact B-rep); returns the path.
+
+    Parameters
+    ----------
+    tree : CSGTree or Primitive
+    path : str or PathLike
+        Destination (``.step`` / ``.stp``); written atomically.
+    freeform : {"bspline", "faceted"}
+        How free-form supershapes are represented (module docstring).
+    n_theta, n_phi : int
+        The (θ, φ) grid of free-form supershapes (box-like counts as in :meth:`Primitive.mesh_resolution`)
+        and of the mesh that ``verify`` compares with.
+    verify : bool
+        Read the written file back before it replaces ``path`` and require what was built: the same number
+        of valid closed solids and volume, and a volume within 2 % of the tree's manifold mesh (plus 0.1 % of
+        the primitives' volumes, which bounds the mesh's own error). OpenCASCADE's booleans can fail
+        silently on nearly coincident faces; this turns such a result into an error instead of a file.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    OutputError
+        The ``cad`` extra is missing, OpenCASCADE could not build a valid solid, the solid is empty, the
+        file read back fails ``verify``, or the destination is not writable.
+    ParameterError
+        ``tree`` is not a CSGTree or Primitive, or ``freeform`` is unknown.
+    """
+    tree = _as_tree(tree)
+    shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi)
+    built = solid_check(shape)
+    mesh_volume = _mesh_volume(tree, n_theta, n_phi) if verify else None
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPControl import STEPControl_StepModelType, STEPControl_Writer
+
+    def write(tmp: str) -> None:
+        done = IFSelect_ReturnStatus.IFSelect_RetDone
+        with _quiet():
+            writer = STEPControl_Writer()
+            if writer.Transfer(shape, STEPControl_StepModelType.STEPControl_AsIs) != done:
+                raise OutputError(f"writing {os.fspath(path)!r} failed: OpenCASCADE could not translate the solid")
+            if writer.Write(tmp) != done:
+                raise OutputError(f"writing {os.fspath(path)!r} failed: OpenCASCADE's STEP writer reported failure")
+        if verify:
+            _verify(tree, solid_check(read_step(tmp)), built, mesh_volume)
+
+    return atomic_save(path, write)
+
+
+def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64):
+    """The tree's solid as an OpenCASCADE shape: a valid ``TopoDS_Solid``, or a compound of the valid
+    solids when the tree falls apart into disjoint pieces.
+
+    After the booleans, faces split on one surface are merged (``ShapeUpgrade_UnifySameDomain``) and
+    zero-width strip faces that grazing booleans leave are removed (``ShapeFix_FixSmallFace`` at 1e-6 of
+    the diagonal; such a face passes the check in memory but no longer once written and read back).
+
+    Raises
+    ------
+    OutputError
+        Missing ``cad`` extra, a failed boolean, an invalid or empty result.
+    ParameterError
+        Bad ``tree`` or ``freeform``.
+    """
+    tree = _as_tree(tree)
+    if freeform not in FREEFORM_METHODS:
+        raise ParameterError(f"freeform must be one of {', '.join(FREEFORM_METHODS)}, got {freeform!r}")
+    _require_occ()
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.ShapeFix import ShapeFix_FixSmallFace
+    from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
+
+    shape = _node_shape(tree, tree.root, freeform, n_theta, n_phi)
+    if not _solids(shape):
+        raise OutputError(f"cannot export {_clipped(tree)} to STEP: the solid is empty")
+    unify = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
+    unify.Build()
+    if BRepCheck_Analyzer(unify.Shape()).IsValid():  # merging faces is cosmetic: keep the unmerged result if it fails
+        shape = unify.Shape()
+    small = ShapeFix_FixSmallFace()
+    small.Init(shape)
+    small.SetPrecision(_SMALL_FACE * _diagonal(shape))
+    small.Perform()
+    if BRepCheck_Analyzer(small.FixShape()).IsValid():
+        shape = small.FixShape()
+    solids = _solids(shape)
+    if not solids:
+        raise OutputError(f"cannot export {_clipped(tree)} to STEP: the solid is empty")
+    if not all(BRepCheck_Analyzer(s).IsValid() for s in solids):
+        raise OutputError(f"OpenCASCADE built an invalid solid for {_clipped(tree)}")
+    return solids[0] if len(solids) == 1 else _compound(solids)
+
+
+def primitive_solid(prim: Primitive, *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64):
+    """One primitive as a ``TopoDS_Solid`` in world coordinates (analytic where :func:`exact_kind` says so)."""
+    from .export import exact_kind
+
+    _require_occ()
+    kind = exact_kind(prim)
+    if kind == "sphere" and np.ptp(prim.scale) > 0:
+        from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
+
+        return _placed(BRepPrimAPI_MakeSphere(1.0).Solid(), prim, affine=True)  # ellipsoid
+    if kind is not None:
+        return _placed(_ANALYTIC[kind](prim.scale), prim)
+    if freeform == "faceted":
+        return _faceted_solid(*prim.to_mesh(n_theta, n_phi))
+    return _bspline_solid(prim, *prim.mesh_resolution(n_theta, n_phi))
+
+
+def read_step(path: str | os.PathLike):
+    """The shape of a STEP file (all roots transferred, one shape)."""
+    _require_occ()
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPControl import STEPControl_Reader
+
+    with _quiet():
+        reader = STEPControl_Reader()
+        if reader.ReadFile(os.fspath(path)) != IFSelect_ReturnStatus.IFSelect_RetDone:
+            raise CsgfitError(f"OpenCASCADE could not read STEP file {os.fspath(path)!r}")
+        reader.TransferRoots()
+        return reader.OneShape()
+
+
+@dataclass(frozen=True)
+class SolidCheck:
+    """What OpenCASCADE says of a shape: solid count, validity, closed shells, volume, bounding box (2, 3)."""
+
+    n_solids: int
+    valid: bool
+    closed: bool
+    volume: float
+    bbox: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        """One valid solid bounded by closed shells."""
+        return self.n_solids == 1 and self.valid and self.closed and self.volume > 0
+
+
+def solid_check(shape) -> SolidCheck:
+    """:class:`SolidCheck` of an OpenCASCADE shape (e.g. :func:`read_step`'s); the box is the optimal one."""
+    _require_occ()
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    solids, shells = _solids(shape), _sub_shapes(shape, "SHELL")
+    props = GProp_GProps()
+    # adaptive integration: the plain Gauss rule errs by 4e-4 on B-spline solids; this by < 1e-6 (measured)
+    BRepGProp.VolumeProperties_s(shape, props, _VOLUME_EPS)
+    box = Bnd_Box()
+    BRepBndLib.AddOptimal_s(shape, box, False, False)
+    bbox = (np.array([box.CornerMin().Coord(), box.CornerMax().Coord()]) if not box.IsVoid()
+            else np.full((2, 3), np.nan))
+    return SolidCheck(n_solids=len(solids), valid=bool(BRepCheck_Analyzer(shape).IsValid()),
+                      closed=bool(shells) and all(s.Closed() for s in shells), volume=float(props.Mass()),
+                      bbox=bbox)
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+
+
+def _as_tree(tree) -> CSGTree:
+    if isinstance(tree, Primitive):
+        return CSGTree.leaf(tree)
+    if not isinstance(tree, CSGTree):
+        raise ParameterError(f"export_step expects a CSGTree or Primitive, got {type(tree).__name__}")
+    return tree
+
+
+def _clipped(tree: CSGTree, node: int = 0, width: int = 80) -> str:
+    """The expression of the (sub)tree, cut to ``width`` characters for one-line messages."""
+    text = tree.expression(node)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _mesh_volume(tree: CSGTree, n_theta: int, n_phi: int) -> float:
+    from .csg.evaluate import mesh_of
+
+    return float(mesh_of(tree, n_theta=n_theta, n_phi=n_phi).volume)
+
+
+def _verify(tree: CSGTree, back: SolidCheck, built: SolidCheck, mesh_volume: float) -> None:
+    """OutputError unless the shape read back is the one built and agrees with the mesh (export_step's verify)."""
+    what = _clipped(tree)
+    if not (back.valid and back.closed and back.n_solids == built.n_solids):
+        raise OutputError(f"the STEP file of {what} does not read back as {built.n_solids} valid closed solid(s) "
+                          f"(read: {back.n_solids}, valid {back.valid}, closed {back.closed})")
+    if abs(back.volume - built.volume) > _READ_BACK * built.volume:
+        raise OutputError(f"the STEP file of {what} reads back with volume {back.volume:.6g}, built {built.volume:.6g}")
+    allowed = _MESH_RELATIVE * mesh_volume + _MESH_OF_PRIMITIVES * sum(p.volume() for p in tree.primitives())
+    if abs(back.volume - mesh_volume) > allowed:
+        raise OutputError(f"OpenCASCADE's solid of {what} has volume {back.volume:.6g} but its mesh {mesh_volume:.6g}: "
+                          "a boolean failed (nearly coincident faces?)")
+
+
+def _diagonal(shape) -> float:
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+
+    box = Bnd_Box()
+    BRepBndLib.Add_s(shape, box)
+    return 0.0 if box.IsVoid() else float(box.CornerMin().Distance(box.CornerMax()))
+
+
+def _require_occ() -> None:
+    try:
+        import OCP.BRepPrimAPI  # noqa: F401
+    except ImportError:
+        raise OutputError(f"STEP export needs OpenCASCADE, which is not installed: {_INSTALL_HINT}") from None
+
+
+@contextlib.contextmanager
+def _quiet():
+    """OpenCASCADE's messenger prints only failures meanwhile (the STEP translators report to stdout)."""
+    from OCP.Message import Message, Message_Gravity
+
+    printers = list(Message.DefaultMessenger_s().Printers())
+    levels = [p.GetTraceLevel() for p in printers]
+    for p in printers:
+        p.SetTraceLevel(Message_Gravity.Message_Fail)
+    try:
+        yield
+    finally:
+        for p, level in zip(printers, levels):
+            p.SetTraceLevel(level)
+
+
+def _node_shape(tree: CSGTree, node: int, freeform: str, n_theta: int, n_phi: int):
+    if tree.is_leaf(node):
+        return primitive_solid(tree.graph.nodes[node]["primitive"], freeform=freeform, n_theta=n_theta, n_phi=n_phi)
+    parts = [_node_shape(tree, c, freeform, n_theta, n_phi) for c in tree.children(node)]
+    op = tree.op(node)
+    if len(parts) == 1:
+        return parts[0]
+    if op == "intersection":  # Common of several tools intersects with their union: one at a time
+        shape = parts[0]
+        for part in parts[1:]:
+            shape = _boolean("intersection", [shape], [part], _clipped(tree, node))
+        return shape
+    return _boolean(op, parts[:1], parts[1:], _clipped(tree, node))
+
+
+def _boolean(op: str, objects: list, tools: list, what: str):
+    """``objects`` fused with / cut by / in common with ``tools`` (Fuse fuses all; Cut removes their union)."""
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut, BRepAlgoAPI_Fuse
+
+    algo = {"union": BRepAlgoAPI_Fuse, "difference": BRepAlgoAPI_Cut, "intersection": BRepAlgoAPI_Common}[op]()
+    algo.SetArguments(_shape_list(objects))
+    algo.SetTools(_shape_list(tools))
+    algo.SetRunParallel(False)  # thread counts are the caller's (regpn.threads)
+    algo.Build()
+    if not algo.IsDone():
+        raise OutputError(f"OpenCASCADE's {op} failed on {what}")
+    return algo.Shape()
+
+
+def _shape_list(shapes: list):
+    from OCP.collections import List_TopoDS_Shape
+
+    out = List_TopoDS_Shape()
+    for s in shapes:
+        out.Append(s)
+    return out
+
+
+def _sub_shapes(shape, kind: str) -> list:
+    """The sub-shapes of one type ("SOLID", "SHELL", "FACE") of ``shape``."""
+    from OCP.TopAbs import TopAbs_ShapeEnum
+    from OCP.TopExp import TopExp_Explorer
+
+    out = []
+    explorer = TopExp_Explorer(shape, getattr(TopAbs_ShapeEnum, f"TopAbs_{kind}"))
+    while explorer.More():
+        out.append(explorer.Current())
+        explorer.Next()
+    return out
+
+
+def _solids(shape) -> list:
+    from OCP.TopoDS import TopoDS
+
+    return [TopoDS.Solid(s) for s in _sub_shapes(shape, "SOLID")]
+
+
+def _compound(shapes: list):
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound
+
+    compound = TopoDS_Compound()
+    builder = BRep_Builder()
+    builder.MakeCompound(compound)
+    for s in shapes:
+        builder.Add(compound, s)
+    return compound
+
+
+def _placed(local_shape, prim: Primitive, *, affine: bool = False):
+    """``local_shape`` moved by the primitive's rotation and translation (``affine``: the scale too, which
+    turns analytic surfaces into B-splines: only for shapes built in the unit frame)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_GTransform, BRepBuilderAPI_Transform
+    from OCP.gp import gp_GTrsf, gp_Mat, gp_Trsf, gp_XYZ
+
+    m = np.hstack([prim.matrix * prim.scale if affine else prim.matrix, prim.translation[:, None]])  # (3, 4)
+    if affine:
+        gtrsf = gp_GTrsf()
+        gtrsf.SetVectorialPart(gp_Mat(*map(float, m[:, :3].reshape(-1))))
+        gtrsf.SetTranslationPart(gp_XYZ(*map(float, m[:, 3])))
+        return BRepBuilderAPI_GTransform(local_shape, gtrsf, True).Shape()
+    trsf = gp_Trsf()
+    trsf.SetValues(*map(float, m.reshape(-1)))
+    return BRepBuilderAPI_Transform(local_shape, trsf, True).Shape()
+
+
+def _box(scale: np.ndarray):
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+    from OCP.gp import gp_Pnt
+
+    sx, sy, sz = map(float, scale)
+    return BRepPrimAPI_MakeBox(gp_Pnt(-sx, -sy, -sz), 2 * sx, 2 * sy, 2 * sz).Solid()
+
+
+def _cylinder(scale: np.ndarray):
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeWire
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeCylinder, BRepPrimAPI_MakePrism
+    from OCP.gp import gp_Ax2, gp_Dir, gp_Elips, gp_Pnt, gp_Vec
+
+    rx, ry, hz = map(float, scale)
+    if rx == ry:
+        return BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(0, 0, -hz), gp_Dir(0, 0, 1)), rx, 2 * hz).Solid()
+    # gp_Elips wants the major radius along its x direction
+    x_dir = gp_Dir(1, 0, 0) if rx >= ry else gp_Dir(0, 1, 0)
+    ellipse = gp_Elips(gp_Ax2(gp_Pnt(0, 0, -hz), gp_Dir(0, 0, 1), x_dir), max(rx, ry), min(rx, ry))
+    wire = BRepBuilderAPI_MakeWire(BRepBuilderAPI_MakeEdge(ellipse).Edge()).Wire()
+    return BRepPrimAPI_MakePrism(BRepBuilderAPI_MakeFace(wire).Face(), gp_Vec(0, 0, 2 * hz)).Shape()
+
+
+def _sphere(scale: np.ndarray):
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
+
+    return BRepPrimAPI_MakeSphere(float(scale[0])).Solid()
+
+
+_ANALYTIC = {"box": _box, "cylinder": _cylinder, "sphere": _sphere}
+
+
+def _bspline_solid(prim: Primitive, n_theta: int, n_phi: int):
+    """Solid bounded by one bicubic B-spline surface through the supershape's world grid: ``n_theta``
+    columns (periodic), ``n_phi + 1`` rows from pole to pole (the pole rows are one point each)."""
+    from regpn import supershape as ss
+
+    from OCP.Approx import Approx_ParametrizationType
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeShell, BRepBuilderAPI_MakeSolid
+    from OCP.BRepLib import BRepLib
+    from OCP.GeomAPI import GeomAPI_PointsToBSplineSurface
+    from OCP.collections import Array2_gp_Pnt
+    from OCP.gp import gp_Pnt
+
+    theta = -np.pi + 2.0 * np.pi * np.arange(n_theta) / n_theta
+    phi = -np.pi / 2 + np.pi * np.arange(n_phi + 1) / n_phi
+    local = ss.surface_points(theta[:, None], phi[None, :], prim.shape)
+    local[:, 0, :2] = local[:, -1, :2] = 0.0  # cos(±π/2) is 6e-17, not 0: make each pole one point
+    grid = prim.to_world(local)
+    points = Array2_gp_Pnt(1, n_theta, 1, n_phi + 1)
+    for i in range(n_theta):
+        for j in range(n_phi + 1):
+            points.SetValue(i + 1, j + 1, gp_Pnt(*map(float, grid[i, j])))
+    api = GeomAPI_PointsToBSplineSurface()
+    # uniform parameters (θ and φ are uniform on the grid); periodic in θ
+    api.Interpolate(points, Approx_ParametrizationType.Approx_IsoParametric, True)
+    if not api.IsDone():
+        raise OutputError(f"OpenCASCADE could not fit a B-spline surface to {prim!r}")
+    shell = BRepBuilderAPI_MakeShell(api.Surface()).Shell()
+    BRepLib.BuildCurves3d_s(shell)
+    return _fixed_solid(BRepBuilderAPI_MakeSolid(shell).Solid(), repr(prim))
+
+
+def _faceted_solid(verts: np.ndarray, faces: np.ndarray):
+    """Solid of planar triangles from a closed mesh (edges shared through BRepBuilderAPI_MakeShapeOnMesh)."""
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeShapeOnMesh, BRepBuilderAPI_MakeSolid
+    from OCP.Poly import Poly_Triangle, Poly_Triangulation
+    from OCP.TopoDS import TopoDS_Shell
+    from OCP.gp import gp_Pnt
+
+    tri = Poly_Triangulation(len(verts), len(faces), False)
+    for i, v in enumerate(verts):
+        tri.SetNode(i + 1, gp_Pnt(*map(float, v)))
+    for i, f in enumerate(faces):
+        tri.SetTriangle(i + 1, Poly_Triangle(int(f[0]) + 1, int(f[1]) + 1, int(f[2]) + 1))
+    maker = BRepBuilderAPI_MakeShapeOnMesh(tri)
+    maker.Build()
+    shell = TopoDS_Shell()
+    builder = BRep_Builder()
+    builder.MakeShell(shell)
+    for face in _sub_shapes(maker.Shape(), "FACE"):
+        builder.Add(shell, face)
+    shell.Closed(True)
+    # the mesh is closed and wound outward, so the solid needs no orientation fix (ShapeFix_Solid takes
+    # seconds on 16k faces); tree_solid checks the final solid
+    return BRepBuilderAPI_MakeSolid(shell).Solid()
+
+
+def _fixed_solid(solid, what: str):
+    """``solid`` with its shell oriented outward (ShapeFix_Solid); OutputError unless valid."""
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.ShapeFix import ShapeFix_Solid
+
+    fix = ShapeFix_Solid(solid)
+    fix.Perform()
+    fixed = fix.Solid()
+    if not BRepCheck_Analyzer(fixed).IsValid():
+        raise OutputError(f"OpenCASCADE built an invalid solid for {what}")
+    return fixed

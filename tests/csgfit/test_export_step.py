@@ -1,0 +1,190 @@
+"""STEP export: exact B-rep solids in OpenCASCADE, read back and measured against the mesh and the exact values.
+
+Tolerances (measured on these trees, 128 x 64 meshes):
+
+* STEP volume against the analytic volume: < 1e-6 relative where the tree has one (box, cylinder, sphere,
+  ellipsoid, elliptic cylinder and their booleans are exact; OpenCASCADE's adaptive volume integration errs by
+  < 5e-7); the B-spline rounded box against the supershape's exact volume: 1.5e-6.
+* STEP volume against the manifold mesh of the same tree: 0.04 % to 0.20 % (the faceted cylinders and spheres
+  lie inside the circles; the exponent-100 box is 0.05 % short of the cube); asserted < 0.5 %.
+* Bounding boxes against the mesh's: up to 0.55 % of the diagonal (a rotated box's corners, rounded by
+  3^(-1/100) in the supershape); asserted < 1 %.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from csgfit.csg import CSGTree, mesh_of
+from csgfit.exceptions import OutputError, ParameterError
+from csgfit.primitives import Primitive
+
+if not os.environ.get("CI"):
+    pytest.importorskip("OCP", reason="STEP export needs the cad extra (cadquery-ocp-novtk)")
+
+from csgfit.step import export_step, primitive_solid, read_step, solid_check, tree_solid  # noqa: E402
+
+POSE = ([0.95, 0.2, 0.1, -0.2], [1.0, 2.0, 3.0])  # an arbitrary rotation (normalised) and translation
+
+
+def _cap(r: float, h: float) -> float:
+    """Volume of a spherical cap of height h on a sphere of radius r."""
+    return math.pi * h * h * (3 * r - h) / 3
+
+
+def _plate():
+    """4 x 3 x 1 box minus two through holes of radius 0.3."""
+    holes = [Primitive.cylinder([x, -0.5, 0], [0, 0, 1], 0.3, 2) for x in (-1.0, 0.5)]
+    return CSGTree.difference(Primitive.box([0, 0, 0], [4, 3, 1]), *holes), 12 - 2 * math.pi * 0.09
+
+
+def _union():
+    """Cube of side 2, a cylinder along x half inside it, a sphere whose cap dips into its top face."""
+    tree = CSGTree.union(Primitive.box([0, 0, 0], [2, 2, 2]), Primitive.cylinder([1.5, 0, 0], [1, 0, 0], 0.5, 2),
+                         Primitive.sphere([0, 0, 1.2], 0.8))
+    exact = 8 + math.pi * 0.25 * 1.5 + 4 / 3 * math.pi * 0.8 ** 3 - _cap(0.8, 0.6)
+    return tree, exact
+
+
+def _intersection():
+    """Cube of side 2 intersected with a sphere of radius 1.3: the sphere less six caps of height 0.3."""
+    tree = CSGTree.intersection(Primitive.box([0, 0, 0], [2, 2, 2]), Primitive.sphere([0, 0, 0], 1.3))
+    return tree, 4 / 3 * math.pi * 1.3 ** 3 - 6 * _cap(1.3, 0.3)
+
+
+def _elliptic():
+    """Elliptic cylinder (radii 1, 0.5, height 2) with an ellipsoid half sunk into its top."""
+    tree = CSGTree.union(Primitive.from_template("cylinder", [0, 0, 0], [1, 0.5, 1]),
+                         Primitive.from_template("sphere", [0, 0, 1], [0.8, 0.5, 0.3]))
+    return tree, 2 * math.pi * 0.5 + 0.5 * 4 / 3 * math.pi * 0.8 * 0.5 * 0.3
+
+
+def _freeform():
+    """A rounded box (n = 8 superellipsoid, a free-form supershape) with a hole along z."""
+    body = Primitive.from_template("rounded_box", [0, 0, 0], [2, 1.5, 1])
+    return CSGTree.difference(body, Primitive.cylinder([0, 0, 0], [0, 0, 1], 0.5, 3)), None
+
+
+TREES = {"plate": _plate, "union": _union, "intersection": _intersection, "elliptic": _elliptic,
+         "freeform": _freeform}
+
+
+@pytest.fixture(scope="module", params=sorted(TREES))
+def case(request, tmp_path_factory):
+    tree, exact = TREES[request.param]()
+    tree = tree.transformed(*POSE)
+    path = export_step(tree, tmp_path_factory.mktemp("step") / f"{request.param}.step")
+    return request.param, tree, exact, path, solid_check(read_step(path))
+
+
+def test_step_reads_back_as_one_valid_solid(case):
+    name, tree, exact, path, check = case
+    assert check.n_solids == 1 and check.valid and check.closed and check.ok, name
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # written atomically: no temporary left
+
+
+def test_step_volume_and_box_match_mesh_and_exact(case):
+    name, tree, exact, path, check = case
+    mesh = mesh_of(tree)
+    assert check.volume == pytest.approx(mesh.volume, rel=5e-3), name
+    if exact is not None:
+        assert check.volume == pytest.approx(exact, rel=1e-6), name
+    diag = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
+    assert np.abs(check.bbox - mesh.bounds).max() < 0.01 * diag, name
+
+
+def test_step_box_corners_are_exact():
+    """The plate's bounding box is that of the exact rotated box (the holes stay inside it)."""
+    tree, _ = _plate()
+    tree = tree.transformed(*POSE)
+    box = tree.primitives()[0]
+    corners = box.to_world(np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T)
+    check = solid_check(tree_solid(tree))
+    np.testing.assert_allclose(check.bbox, [corners.min(0), corners.max(0)], atol=1e-6)
+
+
+def test_bspline_rounded_box_is_close_to_exact_volume():
+    prim = Primitive.from_template("rounded_box", [0.5, 0, 0], [2, 1.5, 1], POSE[0])
+    check = solid_check(primitive_solid(prim))
+    assert check.ok
+    assert check.volume == pytest.approx(prim.volume(), rel=1e-5)  # measured 1.5e-6; the 128 x 64 mesh: 1.6e-3
+    assert prim.to_trimesh().volume == pytest.approx(prim.volume(), rel=3e-3)
+
+
+def test_faceted_freeform_matches_its_mesh(tmp_path):
+    """freeform="faceted": the supershape mesh's triangles as planar faces (a coarse grid, 256 faces, keeps it fast)."""
+    tree, _ = _freeform()
+    tree = tree.transformed(*POSE)
+    path = export_step(tree, tmp_path / "faceted.stp", freeform="faceted", n_theta=16, n_phi=8)
+    check = solid_check(read_step(path))
+    assert check.ok
+    mesh = mesh_of(tree, n_theta=16, n_phi=8)
+    # measured 2.2e-3: the 16-gon hole of the mesh against the exact round hole of the STEP solid
+    assert check.volume == pytest.approx(mesh.volume, rel=4e-3)
+
+
+def test_disjoint_union_is_a_compound_of_valid_solids(tmp_path):
+    tree = CSGTree.union(Primitive.box([0, 0, 0], [1, 1, 1]), Primitive.sphere([3, 0, 0], 0.5))
+    check = solid_check(read_step(export_step(tree, tmp_path / "two.step")))
+    assert check.n_solids == 2 and check.valid and not check.ok
+    assert check.volume == pytest.approx(1 + 4 / 3 * math.pi * 0.125, rel=1e-6)
+
+
+def test_step_errors(tmp_path, monkeypatch):
+    empty = CSGTree.difference(Primitive.box([0, 0, 0], [1, 1, 1]), Primitive.box([0, 0, 0], [2, 2, 2]))
+    with pytest.raises(OutputError, match="empty"):
+        export_step(empty, tmp_path / "empty.step")
+    with pytest.raises(OutputError, match="does not exist"):
+        export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "missing" / "s.step")
+    with pytest.raises(ParameterError, match="freeform"):
+        export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "s.step", freeform="nurbs")
+    with pytest.raises(ParameterError, match="CSGTree or Primitive"):
+        export_step("box", tmp_path / "s.step")
+    monkeypatch.setitem(sys.modules, "OCP.BRepPrimAPI", None)  # as if the cad extra were not installed
+    with pytest.raises(OutputError, match=r"csgfit\[cad\]"):
+        export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "s.step")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_step_reachable_from_export_module():
+    from csgfit import export
+
+    assert export.export_step is export_step
+
+
+def test_occ_is_imported_lazily():
+    """No module-level OCP import in csgfit.step or csgfit.export (``import csgfit`` stays fast)."""
+    import ast
+    import inspect
+
+    from csgfit import export, step
+
+    for module in (step, export):
+        tree = ast.parse(inspect.getsource(module))
+        top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+        names = [a.name for n in top for a in n.names] + [n.module or "" for n in top if isinstance(n, ast.ImportFrom)]
+        assert not any(name.startswith("OCP") for name in names), module.__name__
+
+
+def test_silent_boolean_failure_is_refused(tmp_path):
+    """Two half-space boxes of a convex-hull fit (InverseCSG double_torus) whose side faces lie 5e-5 apart at a
+    1e-6 rad tilt: OpenCASCADE's Common returns a valid solid of 1042 where the intersection holds 2257 (mesh;
+    2315 by Monte Carlo). export_step's read-back check refuses to write it (or, should a later OpenCASCADE get
+    it right, writes the right solid)."""
+    size = [2 * 22.969029634035902] * 3
+    a = Primitive.box([0.000332863223900939, 22.413492143985767, -0.0006599642609539276], size,
+                      [0.5000005218122715, 0.4999994781871838, -0.49999886191295906, 0.5000011380844502])
+    b = Primitive.box([0.0003812107304588848, -22.413483468383372, -0.0006765369072537093], size,
+                      [0.5000007836686735, -0.49999921633009836, 0.499998754066393, 0.5000012459305023])
+    tree = CSGTree.intersection(a, b)
+    try:
+        path = export_step(tree, tmp_path / "slab.step")
+    except OutputError as exc:
+        assert "a boolean failed" in str(exc)
+        assert list(tmp_path.iterdir()) == []
+    else:
+        assert solid_check(read_step(path)).volume == pytest.approx(mesh_of(tree).volume, rel=0.03)
