@@ -49,6 +49,8 @@ FREEFORM_METHODS: tuple[str, ...] = ("bspline", "faceted")
 _SMALL_FACE = 1e-6
 #: verify: the volume read back against the built one; against the mesh, relative and as a share of the primitives.
 _READ_BACK, _MESH_RELATIVE, _MESH_OF_PRIMITIVES = 1e-5, 0.02, 1e-3
+#: The clip box of a second build reaches past the mesh's by this share of the largest primitive half-size.
+_CLIP_MARGIN = 0.02
 #: Relative accuracy asked of OpenCASCADE's volume integration (:func:`solid_check`).
 _VOLUME_EPS = 1e-8
 _INSTALL_HINT = "pip install 'csgfit[cad]' (the cadquery-ocp-novtk wheel)"
@@ -69,10 +71,13 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
         The (θ, φ) grid of free-form supershapes (box-like counts as in :meth:`Primitive.mesh_resolution`)
         and of the mesh that ``verify`` compares with.
     verify : bool
-        Read the written file back before it replaces ``path`` and require what was built: the same number
-        of valid closed solids and volume, and a volume within 2 % of the tree's manifold mesh (plus 0.1 % of
-        the primitives' volumes, which bounds the mesh's own error). OpenCASCADE's booleans can fail
-        silently on nearly coincident faces; this turns such a result into an error instead of a file.
+        Require the solid's volume to be within 2 % of the tree's manifold mesh (plus 0.1 % of the
+        primitives' volumes, which bounds the mesh's own error), and read the written file back before it
+        replaces ``path``: the same number of valid closed solids and the same volume. OpenCASCADE's
+        booleans can fail silently on nearly coincident faces; a solid that disagrees with the mesh is
+        built once more with every primitive first clipped to the mesh's bounding box (with a margin, so
+        the result is the same), which drops the far faces where that happens, and is an error if it
+        still disagrees.
 
     Returns
     -------
@@ -87,9 +92,10 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
         ``tree`` is not a CSGTree or Primitive, or ``freeform`` is unknown.
     """
     tree = _as_tree(tree)
-    shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi)
-    built = solid_check(shape)
-    mesh_volume = _mesh_volume(tree, n_theta, n_phi) if verify else None
+    if verify:
+        shape, built = _verified_solid(tree, freeform, n_theta, n_phi)
+    else:
+        shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi)
     from OCP.IFSelect import IFSelect_ReturnStatus
     from OCP.STEPControl import STEPControl_StepModelType, STEPControl_Writer
 
@@ -102,18 +108,21 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
             if writer.Write(tmp) != done:
                 raise OutputError(f"writing {os.fspath(path)!r} failed: OpenCASCADE's STEP writer reported failure")
         if verify:
-            _verify(tree, solid_check(read_step(tmp)), built, mesh_volume)
+            _check_read_back(tree, solid_check(read_step(tmp)), built)
 
     return atomic_save(path, write)
 
 
-def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64):
+def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64,
+               clip: np.ndarray | None = None):
     """The tree's solid as an OpenCASCADE shape: a valid ``TopoDS_Solid``, or a compound of the valid
     solids when the tree falls apart into disjoint pieces.
 
     After the booleans, faces split on one surface are merged (``ShapeUpgrade_UnifySameDomain``) and
     zero-width strip faces that grazing booleans leave are removed (``ShapeFix_FixSmallFace`` at 1e-6 of
     the diagonal; such a face passes the check in memory but no longer once written and read back).
+    ``clip`` (2, 3) [min, max]: every primitive is first intersected with this box, which must hold the
+    whole solid.
 
     Raises
     ------
@@ -130,7 +139,8 @@ def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_thet
     from OCP.ShapeFix import ShapeFix_FixSmallFace
     from OCP.ShapeUpgrade import ShapeUpgrade_UnifySameDomain
 
-    shape = _node_shape(tree, tree.root, freeform, n_theta, n_phi)
+    clip_solid = None if clip is None else _box_between(*np.asarray(clip, dtype=np.float64))
+    shape = _node_shape(tree, tree.root, freeform, n_theta, n_phi, clip_solid)
     if not _solids(shape):
         raise OutputError(f"cannot export {_clipped(tree)} to STEP: the solid is empty")
     unify = ShapeUpgrade_UnifySameDomain(shape, True, True, True)
@@ -238,24 +248,50 @@ def _clipped(tree: CSGTree, node: int = 0, width: int = 80) -> str:
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
-def _mesh_volume(tree: CSGTree, n_theta: int, n_phi: int) -> float:
+def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
+    """(shape, SolidCheck) of :func:`tree_solid`, whose volume agrees with the tree's mesh; else built again with
+    the primitives clipped to the mesh's box (export_step's ``verify``); OutputError if that disagrees too."""
     from .csg.evaluate import mesh_of
 
-    return float(mesh_of(tree, n_theta=n_theta, n_phi=n_phi).volume)
+    mesh = mesh_of(tree, n_theta=n_theta, n_phi=n_phi)
+    allowed = _MESH_RELATIVE * mesh.volume + _MESH_OF_PRIMITIVES * sum(p.volume() for p in tree.primitives())
+    try:
+        shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi)
+        check = solid_check(shape)
+        if abs(check.volume - mesh.volume) <= allowed:
+            return shape, check
+    except OutputError:
+        if len(mesh.faces) == 0:
+            raise
+    if len(mesh.faces) == 0:
+        raise OutputError(f"OpenCASCADE's solid of {_clipped(tree)} is not empty but its mesh is")
+    # the exact solid reaches past the mesh by at most the flat-face rounding of the supershapes (1.9 % of a
+    # box's half-size at its corners)
+    margin = _CLIP_MARGIN * max(float(p.scale.max()) for p in tree.primitives()) + 0.01 * float(mesh.scale)
+    shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi,
+                       clip=mesh.bounds + np.array([[-margin], [margin]]))
+    check = solid_check(shape)
+    if abs(check.volume - mesh.volume) > allowed:
+        raise OutputError(f"OpenCASCADE's solid of {_clipped(tree)} has volume {check.volume:.6g} but its mesh "
+                          f"{mesh.volume:.6g}: a boolean failed (nearly coincident faces?)")
+    return shape, check
 
 
-def _verify(tree: CSGTree, back: SolidCheck, built: SolidCheck, mesh_volume: float) -> None:
-    """OutputError unless the shape read back is the one built and agrees with the mesh (export_step's verify)."""
+def _check_read_back(tree: CSGTree, back: SolidCheck, built: SolidCheck) -> None:
+    """OutputError unless the shape read back from the STEP file is the one built."""
     what = _clipped(tree)
     if not (back.valid and back.closed and back.n_solids == built.n_solids):
         raise OutputError(f"the STEP file of {what} does not read back as {built.n_solids} valid closed solid(s) "
                           f"(read: {back.n_solids}, valid {back.valid}, closed {back.closed})")
     if abs(back.volume - built.volume) > _READ_BACK * built.volume:
         raise OutputError(f"the STEP file of {what} reads back with volume {back.volume:.6g}, built {built.volume:.6g}")
-    allowed = _MESH_RELATIVE * mesh_volume + _MESH_OF_PRIMITIVES * sum(p.volume() for p in tree.primitives())
-    if abs(back.volume - mesh_volume) > allowed:
-        raise OutputError(f"OpenCASCADE's solid of {what} has volume {back.volume:.6g} but its mesh {mesh_volume:.6g}: "
-                          "a boolean failed (nearly coincident faces?)")
+
+
+def _box_between(lo: np.ndarray, hi: np.ndarray):
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
+    from OCP.gp import gp_Pnt
+
+    return BRepPrimAPI_MakeBox(gp_Pnt(*map(float, lo)), gp_Pnt(*map(float, hi))).Solid()
 
 
 def _diagonal(shape) -> float:
@@ -290,10 +326,12 @@ def _quiet():
             p.SetTraceLevel(level)
 
 
-def _node_shape(tree: CSGTree, node: int, freeform: str, n_theta: int, n_phi: int):
+def _node_shape(tree: CSGTree, node: int, freeform: str, n_theta: int, n_phi: int, clip):
     if tree.is_leaf(node):
-        return primitive_solid(tree.graph.nodes[node]["primitive"], freeform=freeform, n_theta=n_theta, n_phi=n_phi)
-    parts = [_node_shape(tree, c, freeform, n_theta, n_phi) for c in tree.children(node)]
+        prim = tree.graph.nodes[node]["primitive"]
+        solid = primitive_solid(prim, freeform=freeform, n_theta=n_theta, n_phi=n_phi)
+        return solid if clip is None else _boolean("intersection", [solid], [clip], prim.kind)
+    parts = [_node_shape(tree, c, freeform, n_theta, n_phi, clip) for c in tree.children(node)]
     op = tree.op(node)
     if len(parts) == 1:
         return parts[0]
@@ -377,11 +415,7 @@ def _placed(local_shape, prim: Primitive, *, affine: bool = False):
 
 
 def _box(scale: np.ndarray):
-    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox
-    from OCP.gp import gp_Pnt
-
-    sx, sy, sz = map(float, scale)
-    return BRepPrimAPI_MakeBox(gp_Pnt(-sx, -sy, -sz), 2 * sx, 2 * sy, 2 * sz).Solid()
+    return _box_between(-scale, scale)
 
 
 def _cylinder(scale: np.ndarray):

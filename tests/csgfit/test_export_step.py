@@ -170,17 +170,34 @@ def test_occ_is_imported_lazily():
         assert not any(name.startswith("OCP") for name in names), module.__name__
 
 
-def test_silent_boolean_failure_is_refused(tmp_path):
-    """Two half-space boxes of a convex-hull fit (InverseCSG double_torus) whose side faces lie 5e-5 apart at a
-    1e-6 rad tilt: OpenCASCADE's Common returns a valid solid of 1042 where the intersection holds 2257 (mesh;
-    2315 by Monte Carlo). export_step's read-back check refuses to write it (or, should a later OpenCASCADE get
-    it right, writes the right solid)."""
-    size = [2 * 22.969029634035902] * 3
-    a = Primitive.box([0.000332863223900939, 22.413492143985767, -0.0006599642609539276], size,
-                      [0.5000005218122715, 0.4999994781871838, -0.49999886191295906, 0.5000011380844502])
-    b = Primitive.box([0.0003812107304588848, -22.413483468383372, -0.0006765369072537093], size,
-                      [0.5000007836686735, -0.49999921633009836, 0.499998754066393, 0.5000012459305023])
-    tree = CSGTree.intersection(a, b)
+def _half_spaces() -> CSGTree:
+    """Three half-space boxes of a convex-hull fit (InverseCSG double_torus). The first two have side faces 5e-5
+    apart at a 1e-6 rad tilt, on which OpenCASCADE 8.0's Common goes wrong: 1042 for the two (mesh: 2257;
+    Monte Carlo: 2315), an empty solid for all three (mesh: 1286)."""
+    half = 22.969029634035902
+    poses = [([0.000332863223900939, 22.413492143985767, -0.0006599642609539276],
+              [0.5000005218122715, 0.4999994781871838, -0.49999886191295906, 0.5000011380844502]),
+             ([0.0003812107304588848, -22.413483468383372, -0.0006765369072537093],
+              [0.5000007836686735, -0.49999921633009836, 0.499998754066393, 0.5000012459305023]),
+             ([0.008347888677309947, 16.95833288028864, -12.550255240121935],
+              [0.6314987609532733, 0.31813411466625324, -0.31837318066562886, 0.631378268419852])]
+    return CSGTree.intersection(*[Primitive.box(t, [2 * half] * 3, q) for t, q in poses])
+
+
+def test_boolean_on_nearly_coincident_faces_is_built_again_clipped(tmp_path):
+    """The plain build disagrees with the mesh; with every box first clipped to the mesh's box (plus a margin)
+    the nearly coincident far faces are gone and the second build is right."""
+    tree = _half_spaces()
+    mesh = mesh_of(tree)
+    check = solid_check(read_step(export_step(tree, tmp_path / "hull.step")))
+    # measured +3.7 %: the mesh's exponent-100 boxes lose 1.9 % of their half-size (0.4) at the hull's corners
+    assert check.ok and check.volume == pytest.approx(mesh.volume, rel=0.05)
+
+
+def test_boolean_that_stays_wrong_is_refused(tmp_path):
+    """Two of the boxes alone: their thin slab's far faces are part of the result, so clipping cannot drop them
+    and the wrong solid is refused (or, should a later OpenCASCADE get it right, written right)."""
+    tree = CSGTree.intersection(*_half_spaces().primitives()[:2])
     try:
         path = export_step(tree, tmp_path / "slab.step")
     except OutputError as exc:
@@ -188,3 +205,13 @@ def test_silent_boolean_failure_is_refused(tmp_path):
         assert list(tmp_path.iterdir()) == []
     else:
         assert solid_check(read_step(path)).volume == pytest.approx(mesh_of(tree).volume, rel=0.03)
+
+
+def test_solid_that_disagrees_with_its_mesh_is_refused(tmp_path, monkeypatch):
+    evaluate = sys.modules["csgfit.csg.evaluate"]
+    true_mesh_of = evaluate.mesh_of
+    monkeypatch.setattr(evaluate, "mesh_of", lambda tree, **kw: true_mesh_of(tree, **kw).apply_scale(1.1))
+    with pytest.raises(OutputError, match="a boolean failed"):
+        export_step(_plate()[0], tmp_path / "plate.step")
+    assert list(tmp_path.iterdir()) == []
+    assert export_step(_plate()[0], tmp_path / "plate.step", verify=False).is_file()
