@@ -7,19 +7,48 @@
 
 Fitting a scan is the default command (``csgfit fit SCAN ...`` works too). Errors print one red line on
 stderr and exit with the error's ``exit_code`` (see :mod:`csgfit.exceptions`; 130 for Ctrl-C); ``-v``
-adds the traceback. Outputs are written only after everything succeeded, each atomically.
+adds the traceback. Outputs are written only after everything succeeded, each atomically. As the console
+script, a Ctrl-C at any moment is one line "error: interrupted" and exit 130, with no output written unless
+it came after all of them were in place (see :func:`main`).
 """
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
-import tempfile
+import threading
 import time
+from dataclasses import dataclass
+from importlib.machinery import ExtensionFileLoader
 from pathlib import Path
 from typing import Callable, Optional
 
-import typer
+
+def _exit_interrupted(signum=None, frame=None):
+    """SIGINT while the ``csgfit`` program starts (before :func:`main` takes over) or once its run is over:
+    nothing is half written at those moments, so it leaves at once with one line and exit status 130."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    with contextlib.suppress(OSError):
+        os.write(2, b"error: interrupted\n")
+    os._exit(130)
+
+
+def _is_the_program() -> bool:
+    """This process is ``csgfit`` itself: its console script, or ``python -m csgfit.cli``."""
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return __name__ == "__main__" or name in ("csgfit", "csgfit.exe", "csgfit-script.py", "csgfit-script.pyw")
+
+
+# Taken before the slow imports below: a Ctrl-C during start-up is one line and exit 130, not a traceback.
+# A host program that imports this module keeps its own SIGINT handling.
+if (_is_the_program() and threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+    signal.signal(signal.SIGINT, _exit_interrupted)
+
+import typer  # noqa: E402  (after the handler above)
 
 __all__ = ["app", "main"]
 
@@ -40,19 +69,102 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=N
                   context_settings={"help_option_names": ["-h", "--help"]})
 
 _SUBCOMMANDS = ("fit", "mesh", "make-scenes", "batch")
-_STATE = {"verbose": False, "interrupted": False}
 
 
-def _on_sigint(signum, frame):
-    """Ctrl-C: remember it, then interrupt as Python does. A native extension that is being imported
-    when the signal lands (open3d's pybind module) turns the KeyboardInterrupt into an ImportError;
-    the flag lets :func:`_guard` still report it as an interruption (exit 130) and not as a crash."""
-    _STATE["interrupted"] = True
-    raise KeyboardInterrupt
+@dataclass(eq=False)
+class _Run:
+    """One ``csgfit`` invocation: ``-v`` and what became of Ctrl-C. :func:`main` creates it and hands it to
+    the commands as typer's ``ctx.obj``.
+
+    As the console script, :meth:`on_sigint` is the SIGINT handler. A Ctrl-C always sets ``interrupted``. It
+    raises KeyboardInterrupt only inside a command body (``live``), where every output is still a temporary
+    file that the unwinding removes, and never while something is :meth:`held` (a native module
+    initialising, the outputs being moved into place). Everywhere else, and whenever a library swallowed
+    the KeyboardInterrupt, the flag decides instead: it is checked before any output is moved into place
+    and before the exit status is chosen.
+    """
+
+    verbose: bool = False
+    interrupted: bool = False
+    live: bool = False
+    holds: int = 0
+
+    def on_sigint(self, signum, frame) -> None:
+        self.interrupted = True
+        if self.live and not self.holds:
+            raise KeyboardInterrupt
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt if Ctrl-C was pressed, whatever became of its first KeyboardInterrupt."""
+        if self.interrupted:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def held(self):
+        """A Ctrl-C inside the block is answered when it ends (signal handlers run in the main thread only)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        self.holds += 1
+        try:
+            yield
+        finally:
+            self.holds -= 1
+        if self.live and not self.holds:
+            self.check()
+
+
+class _HeldExtensionLoader(ExtensionFileLoader):
+    """Initialises a native extension module with Ctrl-C held. A KeyboardInterrupt raised inside the Python
+    callbacks of a module's initialisation is lost or worse: manifold3d's (nanobind) discards it, and the run
+    went on to exit 0 with every output written, or dies in std::terminate (SIGABRT) or a SIGSEGV; open3d's
+    (pybind11) turns it into "ImportError: initialization failed" and leaves a half set-up module whose
+    finalisers change the exit status."""
+
+    def __init__(self, name, path, run: _Run):
+        super().__init__(name, path)
+        self._run = run
+
+    def create_module(self, spec):
+        with self._run.held():
+            return super().create_module(spec)
+
+    def exec_module(self, module):
+        with self._run.held():
+            super().exec_module(module)
+
+
+class _NativeInitGuard:
+    """``sys.meta_path`` entry (console script only): the spec the other finders give, native extension
+    modules loaded by :class:`_HeldExtensionLoader`."""
+
+    def __init__(self, run: _Run):
+        self.run = run
+
+    def find_spec(self, fullname, path=None, target=None):
+        for finder in list(sys.meta_path):
+            find = getattr(finder, "find_spec", None)
+            if finder is self or find is None:
+                continue
+            spec = find(fullname, path, target)
+            if spec is not None:
+                break
+        else:
+            return None
+        if type(spec.loader) is ExtensionFileLoader:
+            spec.loader = _HeldExtensionLoader(spec.loader.name, spec.loader.path, self.run)
+        return spec
+
+
+def _run_of(ctx: typer.Context, verbose: bool) -> _Run:
+    run = ctx.ensure_object(_Run)  # main() passes one; typer's test runner and other callers get a fresh one
+    run.verbose = verbose
+    return run
 
 
 @app.command("fit")
 def fit_command(
+    ctx: typer.Context,
     scan: Path = typer.Argument(..., help="Scan file (.ply, .pcd, .xyz, .npy ...)", show_default=False),
     output: Path = typer.Option(..., "-o", "--output", help="tree.json to write", show_default=False),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="also write the solid (.stl, .ply, .obj, .glb, .off)"),
@@ -65,12 +177,13 @@ def fit_command(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="print errors only"),
 ) -> None:
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG outputs)."""
-    _STATE["verbose"] = verbose
-    _guard(lambda: _fit(scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet))
+    run = _run_of(ctx, verbose)
+    _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet))
 
 
 @app.command("mesh")
 def mesh_command(
+    ctx: typer.Context,
     tree: Path = typer.Argument(..., help="tree.json written by csgfit", show_default=False),
     output: Path = typer.Option(..., "-o", "--output", help="mesh file (.stl, .ply, .obj, .glb, .off)",
                                 show_default=False),
@@ -79,12 +192,13 @@ def mesh_command(
     verbose: bool = typer.Option(False, "-v", "--verbose", help="tracebacks on errors"),
 ) -> None:
     """Re-mesh a tree.json (the same mesh as the run that wrote it)."""
-    _STATE["verbose"] = verbose
-    _guard(lambda: _mesh(tree, output, resolution))
+    run = _run_of(ctx, verbose)
+    _guard(run, lambda: _mesh(tree, output, resolution))
 
 
 @app.command("make-scenes")
 def make_scenes_command(
+    ctx: typer.Context,
     n: int = typer.Option(50, "--n", min=0, help="number of scenes"),
     seed: int = typer.Option(0, "--seed", min=0, help="seed of the scene seeds"),
     out: Path = typer.Option(..., "--out", help="output folder", show_default=False),
@@ -96,9 +210,9 @@ def make_scenes_command(
     verbose: bool = typer.Option(False, "-v", "--verbose", help="tracebacks on errors"),
 ) -> None:
     """Write synthetic parts (scan.ply, mesh.ply, tree.json per scene) for tests and benchmarks."""
-    _STATE["verbose"] = verbose
+    run = _run_of(ctx, verbose)
 
-    def run():
+    def body():
         from .scenes import write_scenes
 
         out.mkdir(parents=True, exist_ok=True)
@@ -106,11 +220,12 @@ def make_scenes_command(
                                noise=noise, outliers=outliers)
         if not quiet:
             _console().print(f"wrote {len(folders)} scenes to {out}")
-    _guard(run)
+    _guard(run, body)
 
 
 @app.command("batch")
 def batch_command(
+    ctx: typer.Context,
     in_dir: Path = typer.Argument(..., help="folder of scans (.ply .pcd .xyz .xyzn .pts .npy)", show_default=False),
     out: Path = typer.Option(..., "-o", "--out", help="output folder: OUT/<name>/tree.json + mesh.stl",
                              show_default=False),
@@ -124,9 +239,9 @@ def batch_command(
     verbose: bool = typer.Option(False, "-v", "--verbose", help="tracebacks on errors"),
 ) -> None:
     """Fit every scan of a folder; failures are reported and do not stop the batch; re-runs skip done scans."""
-    _STATE["verbose"] = verbose
+    run = _run_of(ctx, verbose)
 
-    def run():
+    def body():
         from .batch import fit_batch
 
         rep = fit_batch(in_dir, out, workers=workers, engine=engine, pipeline=pipeline, seed=seed,
@@ -139,41 +254,63 @@ def batch_command(
             _console().print(f"[red]failed:[/red] {r.name}: {r.error}")
         if rep.failed:
             raise typer.Exit(1)
-    _guard(run)
+    _guard(run, body)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console-script entry point; ``csgfit SCAN ...`` is routed to the ``fit`` command."""
-    import signal
+    """Console-script entry point; ``csgfit SCAN ...`` is routed to the ``fit`` command.
 
-    args = list(sys.argv[1:] if argv is None else argv)
-    if argv is None and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        signal.signal(signal.SIGINT, _on_sigint)  # only as the console script: a host program keeps its own
-    if args and args[0] not in _SUBCOMMANDS and args[0] not in ("-h", "--help"):
-        args = ["fit", *args]
+    As the console script (``argv`` None) it owns SIGINT, so a Ctrl-C at any moment ends the run with one
+    line "error: interrupted" and exit status 130, leaving no output file unless the Ctrl-C came after all of
+    them had been moved into place (see :class:`_Run`). Called with ``argv`` it leaves signals alone.
+    """
+    run = _Run()
+    previous = signal.getsignal(signal.SIGINT)
+    console = (argv is None and threading.current_thread() is threading.main_thread()
+               and previous in (signal.default_int_handler, _exit_interrupted))
+    guard = None
     try:
-        app(args=args, prog_name="csgfit", standalone_mode=True)
-    except SystemExit as exc:
-        code = exc.code
-        code = int(code) if isinstance(code, int) else (0 if code is None else 1)
-    except KeyboardInterrupt:  # pragma: no cover - raised outside a command (e.g. at import)
+        if console:
+            signal.signal(signal.SIGINT, run.on_sigint)
+            guard = _NativeInitGuard(run)
+            sys.meta_path.insert(0, guard)
+        args = list(sys.argv[1:] if argv is None else argv)
+        code = _invoke(args, run)
+    except KeyboardInterrupt:  # only from a host program's own handler, outside a command body
+        run.interrupted, code = True, 1  # reported below
+    finally:
+        if guard is not None:
+            with contextlib.suppress(ValueError):
+                sys.meta_path.remove(guard)
+    if console:  # the run is over: from here on a Ctrl-C has nothing to clean up
+        signal.signal(signal.SIGINT, _exit_interrupted if _is_the_program() else previous)
+    if run.interrupted and code != 130:  # swallowed by a library, or pressed outside a command body
         _console().print("[red]error:[/red] interrupted", highlight=False)
         code = 130
-    else:
-        code = 0
-    if code == 130 and _STATE["interrupted"]:
-        # A Ctrl-C that cut a native module's initialisation (open3d) leaves it half set up, and its
-        # finalisers then turn the exit status into 1; our outputs are already cleaned up: leave now.
+    if code == 130 and console:
+        # A Ctrl-C can leave a library's threads or native state half way (open3d's half-initialised pybind
+        # module turned exit(130) into 1); our outputs are already cleaned up: leave now.
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(130)
     return code
 
 
+def _invoke(args: list[str], run: _Run) -> int:
+    if args and args[0] not in _SUBCOMMANDS and args[0] not in ("-h", "--help"):
+        args = ["fit", *args]
+    try:
+        app(args=args, prog_name="csgfit", standalone_mode=True, obj=run)
+    except SystemExit as exc:
+        code = exc.code
+        return int(code) if isinstance(code, int) else (0 if code is None else 1)
+    return 0
+
+
 # ------------------------------------------------------------------------------------------------
 # commands
 # ------------------------------------------------------------------------------------------------
-def _fit(scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet):
+def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet):
     from ._atomic import check_output_path
     from .api import fit_primitives
     from .exceptions import OutputError
@@ -216,7 +353,7 @@ def _fit(scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet)
 
         pts = fit.details.segmentation.points
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
-    _write_all(writers)
+    _write_all(run, writers)
     if not quiet:
         _summary(fit, time.perf_counter() - t0, verbose)
 
@@ -240,30 +377,33 @@ def _mesh(tree, output, resolution):
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
-def _write_all(writers) -> None:
-    """Write every output to a hidden temporary file beside its destination, then move all into place;
-    on any failure remove every temporary file and leave the destinations untouched."""
-    from ._atomic import check_output_path
+def _write_all(run: _Run, writers) -> None:
+    """All outputs or none: each ``write(tmp)`` fills a temporary file beside its destination
+    (:func:`csgfit._atomic.atomic_save`, one nested in the other's writer), and none is moved into place
+    before every one is written. On any failure, or a Ctrl-C before the moves, every temporary file is
+    removed and the destinations are untouched; the moves themselves go through with Ctrl-C held."""
+    from ._atomic import atomic_save
 
-    temps: list[tuple[str, Path]] = []
-    try:
-        for dest, write in writers:
-            real = check_output_path(dest)
-            fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.stem}.", suffix=f".part{real.suffix}")
-            os.close(fd)
-            temps.append((tmp, real))
-            write(tmp)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        for tmp, real in temps:  # mkstemp makes 0600 files: give them the mode a normal create would
-            os.chmod(tmp, (real.stat().st_mode & 0o7777) if real.exists() else (0o666 & ~mask))
-        for tmp, real in temps:
-            os.replace(tmp, real)
-        temps = []
-    finally:
-        for tmp, _ in temps:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+    held = contextlib.ExitStack()
+
+    def save(i: int) -> None:
+        dest, write = writers[i]
+
+        def writer(tmp: str):
+            result = write(tmp)
+            if result is False or not os.path.isfile(tmp):
+                return result  # atomic_save reports it before anything was moved
+            if i + 1 < len(writers):
+                save(i + 1)
+            else:
+                run.check()  # a Ctrl-C whose KeyboardInterrupt a library swallowed: nothing moved yet
+                held.enter_context(run.held())  # the moves, innermost first, as one step
+            return result
+
+        atomic_save(dest, writer)
+
+    with held:
+        save(0)
 
 
 def _summary(fit, seconds, verbose):
@@ -289,19 +429,27 @@ def _num(v) -> str:
     return "-" if v is None else f"{v:.4g}"
 
 
-def _guard(fn: Callable[[], None]) -> None:
-    """Run a command body; typed errors -> one red line on stderr + their exit code."""
+def _guard(run: _Run, fn: Callable[[], None]) -> None:
+    """Run a command body, the one place where a Ctrl-C raises KeyboardInterrupt; typed errors -> one red
+    line on stderr + their exit code."""
     from .exceptions import CsgfitError
 
     try:
-        fn()
+        run.live = True
+        try:
+            run.check()
+            fn()
+        finally:
+            run.live = False
+    except typer.Exit:
+        raise
     except KeyboardInterrupt:
-        _error("interrupted", 130)
-    except CsgfitError as exc:
-        _error(str(exc) or type(exc).__name__, getattr(exc, "exit_code", 1))
+        _error(run, "interrupted", 130)
     except Exception as exc:
-        if _STATE["interrupted"]:  # Ctrl-C that a native import re-raised as another exception
-            _error("interrupted", 130)
+        if run.interrupted:  # a Ctrl-C that a library turned into another exception
+            _error(run, "interrupted", 130)
+        if isinstance(exc, CsgfitError):
+            _error(run, str(exc) or type(exc).__name__, getattr(exc, "exit_code", 1))
         from importlib import import_module
 
         # regpn / pipelines parameter errors are ValueErrors with one-line messages
@@ -309,13 +457,13 @@ def _guard(fn: Callable[[], None]) -> None:
                  getattr(import_module("regpn.params"), "ParameterError", ())]
         for kind, code in zip(kinds, (6, 4)):
             if kind and isinstance(exc, kind):
-                _error(str(exc), code)
+                _error(run, str(exc), code)
         # anything else is a bug of ours: still one line (the traceback with -v), exit 1
-        _error(f"internal error ({type(exc).__name__}: {exc}); please report it with the output of -v", 1)
+        _error(run, f"internal error ({type(exc).__name__}: {exc}); please report it with the output of -v", 1)
 
 
-def _error(message: str, code: int) -> None:
-    if _STATE["verbose"]:
+def _error(run: _Run, message: str, code: int) -> None:
+    if run.verbose:
         import traceback
 
         traceback.print_exc()

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -151,6 +152,16 @@ def test_cli_missing_file_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(_lines(err)) == 1 and err.startswith("error:") and "missing.ply" in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_state_is_per_invocation_and_a_host_keeps_its_sigint(tmp_path, capsys):
+    before, finders = signal.getsignal(signal.SIGINT), list(sys.meta_path)
+    missing, out = str(tmp_path / "missing.ply"), str(tmp_path / "tree.json")
+    assert main([missing, "-o", out, "-v"]) == 2
+    assert "Traceback" in capsys.readouterr().err        # -v: the traceback too
+    assert main([missing, "-o", out]) == 2
+    assert "Traceback" not in capsys.readouterr().err    # the next run does not inherit -v
+    assert signal.getsignal(signal.SIGINT) is before and sys.meta_path == finders
 
 
 def test_cli_unknown_pipeline_is_one_line_exit_6_without_output(tmp_path, scan_file, capsys):

@@ -4,11 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -153,64 +150,61 @@ def test_byte_identical_across_runs_and_threads(scan_file, tmp_path):
     assert outs[0] == outs[1] == outs[2]
 
 
-def _interrupt_fit(tmp_path, wait_for: str | None, after: float = 0.0):
-    """Start `csgfit` on a flange scan, send SIGINT once stderr shows `wait_for` (None: as soon as the
-    process has mapped open3d's native library, i.e. while `import open3d` runs, plus `after` s) and return
-    (returncode, stderr, files left in the output folder)."""
-    import threading
+# Ctrl-C at every kind of moment. The signal comes from inside the csgfit process itself (sigint_at.py
+# sends it when a module starts importing, an extension module initialises, a stage or a writer is
+# entered, an output is about to be moved...), so no case depends on timing. Before these cases, a SIGINT
+# in manifold3d's native initialisation was lost (exit 0, every output written) or killed the process
+# (SIGABRT / SIGSEGV), one in open3d's became "ImportError: initialization failed", one during start-up
+# or while the interpreter finished printed a traceback, and one between two moves left tree.json alone.
+SIGINT_AT = Path(__file__).with_name("sigint_at.py")
+REPO = Path(__file__).resolve().parents[2]
+OUTPUTS = ["m.stl", "p.png", "t.json"]
+SIGINT_MOMENTS = {  # id -> (moment, exit code, files left in the output folder)
+    "startup-before-main-takes-sigint": ("import:typer", 130, []),
+    "main-entered": ("call:csgfit.cli:main", 130, []),
+    "torch-import-starts": ("import:torch", 130, []),
+    "torch-native-init": ("native:torch._C", 130, []),
+    "open3d-native-init": ("native:open3d.pybind", 130, []),
+    "manifold3d-native-init": ("native:manifold3d", 130, []),
+    "stage-preprocess": ("stage:preprocess", 130, []),
+    "stage-segmentation": ("stage:segmentation", 130, []),
+    "stage-fit": ("stage:fit", 130, []),
+    "stage-assemble": ("stage:assemble", 130, []),
+    "writing-outputs": ("call:csgfit.export:export_mesh", 130, []),      # tree.json's temporary file exists
+    "outputs-written-none-moved": ("return:csgfit.render:render_fit", 130, []),
+    # the moves are one step: once one output is moved, the others follow, then the Ctrl-C is answered
+    # (before, a Ctrl-C between two moves left tree.json alone in place)
+    "outputs-being-moved": ("rename:2", 130, OUTPUTS),
+    "interpreter-finishing": ("atexit", 130, OUTPUTS),
+    "no-signal": ("never", 0, OUTPUTS),
+}
 
-    src = tmp_path / "scan.ply"
-    if not src.is_file():
-        pts, nrm = scan_scene(make_scene("flange", 0), n_points=20000, seed=0)
-        write_cloud(src, pts, nrm)
-    out = tmp_path / f"out{after}"
+
+@pytest.fixture(scope="module")
+def small_example():
+    return min(sorted((REPO / "examples").glob("*.ply")), key=lambda p: p.stat().st_size)
+
+
+@pytest.mark.parametrize("case", list(SIGINT_MOMENTS))
+def test_sigint_at_any_moment(case, small_example, tmp_path):
+    moment, code, files = SIGINT_MOMENTS[case]
+    out, report = tmp_path / "out", tmp_path / "fired"
     out.mkdir()
-    proc = subprocess.Popen(CSGFIT + [str(src), "-o", str(out / "t.json"), "--mesh", str(out / "m.stl"),
-                                      "--png", str(out / "p.png"), "--threads", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    seen = threading.Event()
-
-    def read():
-        for line in proc.stderr:
-            lines.append(line)
-            if wait_for is not None and wait_for in line:
-                seen.set()
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    if wait_for is None:
-        maps, t0 = Path(f"/proc/{proc.pid}/maps"), time.time()
-        while proc.poll() is None and time.time() - t0 < 240 and "open3d" not in maps.read_text():
-            time.sleep(0.005)
-        time.sleep(after)
+    args = [str(small_example), "-o", str(out / "t.json"), "--mesh", str(out / "m.stl"), "--png", str(out / "p.png"),
+            "--pipeline", "fast", "--threads", "1", "-q"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+    r = subprocess.run([sys.executable, str(SIGINT_AT), moment, str(report), *args], capture_output=True,
+                       text=True, env=env, timeout=300)
+    fired = report.read_text() if report.exists() else ""
+    assert fired == ("" if moment == "never" else moment), (case, r.returncode, r.stderr[-800:])
+    assert r.returncode == code, (case, r.stderr[-800:])
+    for bad in ("Traceback", "\u256d", "Exception ignored", "Aborted!"):  # \u256d: a rich traceback box
+        assert bad not in r.stderr, (case, r.stderr[-800:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    if code == 130:
+        assert lines[-1] == "error: interrupted" and sum(ln.startswith("error:") for ln in lines) == 1, lines
     else:
-        assert seen.wait(timeout=240) or proc.poll() is not None, "".join(lines)[-800:]
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=120)
-    reader.join(timeout=10)
-    return proc.returncode, "".join(lines), sorted(p.name for p in out.iterdir())
-
-
-def test_sigint_inside_the_pipeline_leaves_no_partial_outputs(tmp_path):
-    # signal only once a stage has finished, so this is inside the pipeline on any machine speed
-    code, err, left = _interrupt_fit(tmp_path, wait_for="\u2713")
-    if code == 0:
-        pytest.skip("the run finished before the signal arrived")
-    assert code == 130, err[-800:]
-    assert "Traceback" not in err and err.strip().splitlines()[-1] == "error: interrupted"
-    assert left == []
-
-
-def test_sigint_during_imports_is_an_interruption_not_a_crash(tmp_path):
-    # CI once caught the signal while open3d's native module was initialising: pybind turned the
-    # KeyboardInterrupt into "ImportError: initialization failed", a traceback and exit 1 (and the
-    # half-initialised module's finalisers turned even a clean exit(130) into 1). Here that window was
-    # 20-200 ms after the library is mapped; the delays cover it and the moments around it.
-    if not Path("/proc/self/maps").is_file():
-        pytest.skip("needs /proc to see when open3d is being imported")
-    for after in (0.0, 0.05, 0.1, 0.2, 0.4):
-        code, err, left = _interrupt_fit(tmp_path, wait_for=None, after=after)
-        assert code == 130, (after, err[-800:])
-        assert "Traceback" not in err and "\u256d" not in err, (after, err[-800:])  # no rich traceback box
-        assert err.strip().splitlines()[-1] == "error: interrupted", (after, err[-800:])
-        assert left == []
+        assert not any(ln.startswith("error:") for ln in lines), lines
+    assert sorted(p.name for p in out.iterdir()) == files  # no temporary files either
+    if files:
+        assert loads_tree_json((out / "t.json").read_text()).tree.n_primitives >= 1
