@@ -12,10 +12,11 @@ frame, moved into the world by its pose ``p = R (s * local) + t``:
 
 Every other supershape (rounded boxes, free shapes) is ``freeform="bspline"`` (default): one bicubic
 B-spline surface interpolating the supershape on its (θ, φ) grid, periodic in θ and closed at the two
-poles, or ``freeform="faceted"``: the primitive's triangle mesh as a solid of planar faces. On the
-rounded box (n = 8) at 128 x 64 the B-spline solid's volume is within 1.5e-6 of the supershape's exact
-volume, the faceted one (the mesh) 1.6e-3 short; the B-spline file is ~1 MB, the faceted one ~20 MB and
-~20 times slower to build (measured, tests/csgfit/test_export_step.py).
+poles (faceted should OpenCASCADE find that surface invalid), or ``freeform="faceted"``: the
+primitive's triangle mesh as a solid of planar faces. On the rounded box (n = 8) at 128 x 64 the
+B-spline solid's volume is within 1.5e-6 of the supershape's exact volume, the faceted one (the mesh)
+1.6e-3 short; with a hole through it the B-spline STEP file is 1 MB and took 1.2 s, the faceted one
+23 MB and 26 s (measured).
 
 The tree's booleans are ``BRepAlgoAPI_Fuse`` / ``Cut`` / ``Common``; faces split by them are merged
 again (``ShapeUpgrade_UnifySameDomain``). :func:`export_step` reads the file back before it replaces
@@ -35,14 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_save
+from ._atomic import atomic_save, check_output_path
 from .csg.tree import CSGTree
 from .exceptions import CsgfitError, OutputError, ParameterError
 from .primitives import Primitive
 
 __all__ = ["export_step", "tree_solid", "primitive_solid", "read_step", "solid_check", "SolidCheck",
-           "FREEFORM_METHODS"]
+           "FREEFORM_METHODS", "STEP_EXTENSIONS"]
 
+#: File extensions export_step writes.
+STEP_EXTENSIONS: tuple[str, ...] = (".step", ".stp")
 #: How free-form supershapes become B-rep solids.
 FREEFORM_METHODS: tuple[str, ...] = ("bspline", "faceted")
 #: Strip faces narrower than this fraction of the diagonal are removed from a boolean's result.
@@ -64,7 +67,7 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
     ----------
     tree : CSGTree or Primitive
     path : str or PathLike
-        Destination (``.step`` / ``.stp``); written atomically.
+        Destination, ending in one of :data:`STEP_EXTENSIONS`; written atomically.
     freeform : {"bspline", "faceted"}
         How free-form supershapes are represented (module docstring).
     n_theta, n_phi : int
@@ -87,11 +90,16 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
     ------
     OutputError
         The ``cad`` extra is missing, OpenCASCADE could not build a valid solid, the solid is empty, the
-        file read back fails ``verify``, or the destination is not writable.
+        solid or the file read back fails ``verify``, the extension is not a STEP one, or the destination
+        is not writable.
     ParameterError
         ``tree`` is not a CSGTree or Primitive, or ``freeform`` is unknown.
     """
     tree = _as_tree(tree)
+    check_output_path(path)  # before the build, which takes seconds
+    if Path(path).suffix.lower() not in STEP_EXTENSIONS:
+        raise OutputError(f"unsupported STEP extension {Path(path).suffix or '(none)'!r} for {os.fspath(path)!r}; "
+                          f"expected one of {', '.join(STEP_EXTENSIONS)}")
     if verify:
         shape, built = _verified_solid(tree, freeform, n_theta, n_phi)
     else:
@@ -162,7 +170,8 @@ def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_thet
 
 
 def primitive_solid(prim: Primitive, *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64):
-    """One primitive as a ``TopoDS_Solid`` in world coordinates (analytic where :func:`exact_kind` says so)."""
+    """One primitive as a ``TopoDS_Solid`` in world coordinates: analytic where :func:`exact_kind` says so,
+    else ``freeform`` (a B-spline surface that OpenCASCADE finds invalid falls back to the faceted solid)."""
     from .export import exact_kind
 
     _require_occ()
@@ -173,9 +182,12 @@ def primitive_solid(prim: Primitive, *, freeform: str = "bspline", n_theta: int 
         return _placed(BRepPrimAPI_MakeSphere(1.0).Solid(), prim, affine=True)  # ellipsoid
     if kind is not None:
         return _placed(_ANALYTIC[kind](prim.scale), prim)
-    if freeform == "faceted":
-        return _faceted_solid(*prim.to_mesh(n_theta, n_phi))
-    return _bspline_solid(prim, *prim.mesh_resolution(n_theta, n_phi))
+    if freeform == "bspline":
+        try:
+            return _bspline_solid(prim, *prim.mesh_resolution(n_theta, n_phi))
+        except OutputError:  # an interpolant that folds over itself (a wild free shape): its mesh is still a solid
+            pass
+    return _faceted_solid(*prim.to_mesh(n_theta, n_phi))
 
 
 def read_step(path: str | os.PathLike):

@@ -140,10 +140,14 @@ def test_step_errors(tmp_path, monkeypatch):
         export_step(empty, tmp_path / "empty.step")
     with pytest.raises(OutputError, match="does not exist"):
         export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "missing" / "s.step")
+    with pytest.raises(OutputError, match="extension"):
+        export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "s.stl")
     with pytest.raises(ParameterError, match="freeform"):
         export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "s.step", freeform="nurbs")
     with pytest.raises(ParameterError, match="CSGTree or Primitive"):
         export_step("box", tmp_path / "s.step")
+    with pytest.raises(OutputError, match="str or PathLike"):
+        export_step(Primitive.sphere([0, 0, 0], 1), 5)
     monkeypatch.setitem(sys.modules, "OCP.BRepPrimAPI", None)  # as if the cad extra were not installed
     with pytest.raises(OutputError, match=r"csgfit\[cad\]"):
         export_step(Primitive.sphere([0, 0, 0], 1), tmp_path / "s.step")
@@ -215,3 +219,15 @@ def test_solid_that_disagrees_with_its_mesh_is_refused(tmp_path, monkeypatch):
         export_step(_plate()[0], tmp_path / "plate.step")
     assert list(tmp_path.iterdir()) == []
     assert export_step(_plate()[0], tmp_path / "plate.step", verify=False).is_file()
+
+
+def test_invalid_bspline_falls_back_to_faceted(monkeypatch):
+    from csgfit import step
+
+    def fail(prim, n_theta, n_phi):
+        raise OutputError("OpenCASCADE built an invalid solid")
+
+    monkeypatch.setattr(step, "_bspline_solid", fail)
+    prim = Primitive.from_template("rounded_box", [0, 0, 0], [1, 1, 1])
+    check = solid_check(primitive_solid(prim, n_theta=16, n_phi=8))
+    assert check.ok and check.volume == pytest.approx(prim.to_trimesh(16, 8).volume, rel=1e-9)
