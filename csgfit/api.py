@@ -209,6 +209,8 @@ def _guarded(chain, out, seed: int):
     P = out.segmentation.points
     check = check_fit(P, out.build.mesh, seed=seed)
     if out.build.metrics.get("fallback"):
+        warnings.warn(f"no valid CSG tree could be built; returned the fallback ({out.build.metrics['fallback']})",
+                      FitWarning, stacklevel=3)
         return out, check, False
     if not check.wild:
         return out, check, False

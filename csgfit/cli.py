@@ -62,7 +62,7 @@ _HELP = """Fit a CSG tree of supershape primitives to a 3D scan.
 
 Fitting is the default command: `csgfit SCAN ...` is `csgfit fit SCAN ...` (see `csgfit fit --help`).
 Exit codes: 0 ok, 2 input file / usage, 3 invalid cloud, 4 parameter, 5 output, 6 pipeline,
-7 tree.json format, 8 empty cloud, 130 interrupted.
+7 tree.json format, 8 empty cloud, 9 the result is a fallback (with --strict), 130 interrupted.
 """
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, help=_HELP,
@@ -175,10 +175,13 @@ def fit_command(
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="limit compute threads"),
     verbose: bool = typer.Option(False, "-v", "--verbose", help="stage details and tracebacks"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="print errors only"),
+    strict: bool = typer.Option(False, "--strict", help="exit 9 when the result is a fallback (e.g. the convex "
+                                "hull), not a fitted tree"),
 ) -> None:
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG outputs)."""
     run = _run_of(ctx, verbose)
-    _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet))
+    _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
+                             strict))
 
 
 @app.command("mesh")
@@ -310,10 +313,12 @@ def _invoke(args: list[str], run: _Run) -> int:
 # ------------------------------------------------------------------------------------------------
 # commands
 # ------------------------------------------------------------------------------------------------
-def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet):
+def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False):
+    import warnings
+
     from ._atomic import check_output_path
     from .api import fit_primitives
-    from .exceptions import OutputError
+    from .exceptions import FallbackError, FitWarning, OutputError
 
     outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"))
                                     if p is not None]
@@ -337,7 +342,14 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         else:
             console.print(f"[green]\u2713[/green] {section} ({key}) {seconds:.2f} s")
 
-    fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FitWarning)
+        fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress)
+    for w in caught:  # anything else goes back to Python's own handling
+        if issubclass(w.category, FitWarning):
+            _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     writers: list[tuple[Path, Callable[[str], object]]] = [(output, fit.save)]
     if mesh is not None:
         from .export import export_mesh
@@ -356,6 +368,9 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
     _write_all(run, writers)
     if not quiet:
         _summary(fit, time.perf_counter() - t0, verbose)
+    if strict and fit.metrics.get("fallback"):
+        raise FallbackError(f"the result is a fallback ({fit.metrics['fallback']}), not a fitted tree; its "
+                            f"outputs were written (--strict)")
 
 
 def _mesh(tree, output, resolution):
@@ -411,15 +426,15 @@ def _summary(fit, seconds, verbose):
 
     m = fit.metrics
     table = Table(title="csgfit", show_header=True, header_style="bold")
-    for col in ("primitives", "cd", "coverage", "valid", "seconds"):
+    for col in ("primitives", "cd", "coverage", "verdict", "seconds"):
         table.add_column(col, justify="right")
     cov = m.get("coverage")
+    verdict = m.get("verdict") or ("fallback" if m.get("fallback") else "poor")
+    colour = {"good": "green", "poor": "yellow", "fallback": "red"}.get(verdict, "yellow")
     table.add_row(str(m.get("n_prims")), _num(m.get("cd")), "-" if cov is None else f"{cov:.3f}",
-                  "yes" if m.get("valid") else "NO", f"{seconds:.1f}")
+                  f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)
     console.print(table)
-    if m.get("fallback"):
-        console.print(f"[yellow]warning: no CSG tree could be built; wrote the fallback ({m['fallback']})[/yellow]")
     if verbose:
         console.print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in fit.timings.items()))
         console.print(f"tree: {fit.tree.expression()}")

@@ -20,6 +20,7 @@ code  class                  raised for
 6     ``ConfigError``        unknown pipeline, invalid configuration
 7     ``TreeFormatError``    malformed ``tree.json``
 8     ``EmptyCloudError``    no points at all (a subclass of ``InvalidCloudError``)
+9     ``FallbackError``      ``--strict`` and the result is a fallback, not a fitted tree
 ====  =====================  ==========================================================
 
 Code 2 is also what typer/click return for a command-line usage error; both mean
@@ -36,7 +37,7 @@ __all__ = [
     "OutputError",
     "ConfigError",
     "TreeFormatError",
-    "EXIT_CODES", "FitWarning", "STRICT_FALLBACK_EXIT"]
+    "EXIT_CODES", "FallbackError", "FitWarning"]
 
 
 class CsgfitError(Exception):
@@ -94,18 +95,21 @@ class TreeFormatError(CsgfitError):
     exit_code = 7
 
 
+class FallbackError(CsgfitError):
+    """``csgfit --strict``: the result is a fallback (the convex hull), not a fitted tree."""
+
+    exit_code = 9
+
+
 class FitWarning(UserWarning):
     """A fit that is returned but is not what was asked for (the convex hull stood in for a tree that
-    explained the scan worse than it). The CLI prints it as one line; with ``--strict`` it is exit code 9."""
-
-
-#: Exit code of ``csgfit --strict`` when the result is a fallback, not a fitted tree.
-STRICT_FALLBACK_EXIT = 9
+    explained the scan worse than it, or for no valid tree). The CLI prints it as one line; with ``--strict``
+    the run ends with :class:`FallbackError`."""
 
 
 #: Exit code of each error class, as in the table above.
 EXIT_CODES: dict[type[CsgfitError], int] = {
     cls: cls.exit_code
     for cls in (CsgfitError, InputFileError, InvalidCloudError, ParameterError, OutputError,
-                ConfigError, TreeFormatError, EmptyCloudError)
+                ConfigError, TreeFormatError, EmptyCloudError, FallbackError)
 }

@@ -53,11 +53,10 @@ def test_stray_points_far_away_never_yield_a_primitive_beyond_the_margin(kind):
     assert fit.metrics["verdict"] == "good" and not fit.metrics["fallback"]
 
 
-def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
-    pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
+def _wild_assembly(monkeypatch, pts):
+    """Make the default assembly return a ball three diagonals wide (what a fit gone wild looks like)."""
     lo, hi = pts.min(0), pts.max(0)
     wild_tree = CSGTree.leaf(Primitive.sphere(0.5 * (lo + hi), 3.0 * float(np.linalg.norm(hi - lo))))
-
     greedy = stages.STAGES["assemble"]["greedy_labelled"]
 
     def wild(data, settings, *, seed, output):
@@ -67,6 +66,11 @@ def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
         return replace(out, build=replace(out.build, tree=wild_tree, mesh=wild_tree.to_trimesh()))
 
     monkeypatch.setitem(stages.STAGES["assemble"], "greedy_labelled", stages.Stage(wild, greedy.settings))
+
+
+def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
+    pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
+    _wild_assembly(monkeypatch, pts)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
@@ -76,3 +80,24 @@ def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
     assert m["fallback"] == "convex_hull" and m["verdict"] == "fallback" and m["valid"]
     assert m["cd"] <= 1.05 * m["cd_hull"]  # the hull (as <= 32 half-spaces) came back
     assert _reach(fit.to_mesh(), pts) <= 0.01
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_cli_shows_the_verdict_and_strict_makes_a_fallback_exit_9(monkeypatch, tmp_path, capsys, strict):
+    from csgfit.cli import main
+    from csgfit.io import write_cloud
+
+    pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
+    scan = tmp_path / "scan.ply"
+    write_cloud(scan, pts, nrm)
+    _wild_assembly(monkeypatch, pts)
+    code = main([str(scan), "-o", str(tmp_path / "tree.json"), "--threads", "1"] + (["--strict"] if strict else []))
+    out, err = capsys.readouterr()
+    warnings_ = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+    assert len(warnings_) == 1 and "convex hull" in warnings_[0]
+    assert "fallback" in out and "yes" not in out  # the summary's verdict column, no "valid yes"
+    assert (tmp_path / "tree.json").is_file()  # the fallback is written either way
+    if strict:
+        assert code == 9 and err.strip().splitlines()[-1].startswith("error: the result is a fallback")
+    else:
+        assert code == 0 and "error" not in err

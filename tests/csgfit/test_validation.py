@@ -155,9 +155,9 @@ def test_check_choice():
 
 def test_exit_codes_are_distinct_and_documented():
     classes = [ex.CsgfitError, ex.InputFileError, ex.InvalidCloudError, ex.EmptyCloudError, ex.ParameterError,
-               ex.OutputError, ex.ConfigError, ex.TreeFormatError]
+               ex.OutputError, ex.ConfigError, ex.TreeFormatError, ex.FallbackError]
     codes = [c.exit_code for c in classes]
-    assert codes == [1, 2, 3, 8, 4, 5, 6, 7] and ex.EXIT_CODES == dict(zip(classes, codes))
+    assert codes == [1, 2, 3, 8, 4, 5, 6, 7, 9] and ex.EXIT_CODES == dict(zip(classes, codes))
     assert all(issubclass(c, CsgfitError) for c in classes)
     assert issubclass(EmptyCloudError, InvalidCloudError) and issubclass(ParameterError, ValueError)
     for cls, code in zip(classes, codes):
