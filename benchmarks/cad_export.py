@@ -25,7 +25,7 @@ from _common import RESULTS, relative_paths, write_result  # noqa: E402
 from external import DATA, REPO, fmt, run_fit, scad_primitive_count, table  # noqa: E402
 
 NAME = "cad_export"
-HEADER = ["model", "prims", "parametric", "polyhedron", "STEP ok", "solids", "mesh parts", "valid", "closed",
+HEADER = ["model", "prims", "parametric", "polyhedron", "STEP ok", "solids", "mesh bodies", "valid", "closed",
           "V step", "V mesh", "rel dV", "rel dV 256", "bbox/diag", "step s", "error"]
 
 
@@ -65,7 +65,8 @@ def check_model(model: str, tree_path: Path, out: Path) -> dict:
            "step": None, "step_ok": False, "error": None}
     mesh = mesh_of(tree)
     row["mesh_volume"] = float(mesh.volume)
-    row["mesh_components"] = len(mesh.split(only_watertight=False)) if len(mesh.faces) else 0
+    # bodies: connected parts of positive volume (a negative one is the inner wall of a cavity)
+    row["mesh_components"] = sum(part.volume > 0 for part in mesh.split(only_watertight=False)) if len(mesh.faces) else 0
     row["mesh_volume_fine"] = float(mesh_of(tree, n_theta=2 * 128, n_phi=2 * 64).volume)
     t = time.perf_counter()
     try:
@@ -120,7 +121,7 @@ def markdown(rows: list[dict], summary: dict) -> str:
     lines = [f"# {NAME}: STEP and parametric OpenSCAD of the fits of the public InverseCSG models", "",
              f"- STEP files that read back as one valid closed solid: {s['n_step_single_valid_solid']} / "
              f"{s['n_models']} (written: {s['n_step_written']}, export failed: {s['n_step_failed']}); valid closed "
-             f"solids as many as the mesh has components: {s['n_step_valid_as_mesh']}",
+             f"solids as many as the mesh has bodies: {s['n_step_valid_as_mesh']}",
              f"- STEP volume against the 128 x 64 manifold mesh of the same tree, |relative difference| over those: "
              f"median {fmt(s['median_abs_rel_volume_diff'], '.2e')}, max {fmt(s['max_abs_rel_volume_diff'], '.2e')}; "
              f"against the 256 x 128 mesh: median {fmt(s['median_abs_rel_volume_diff_fine_mesh'], '.2e')}, max "
