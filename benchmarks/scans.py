@@ -109,8 +109,11 @@ def normal_clues(points, gt, pipeline: str) -> dict:
     _, _, run, settings = chain.steps[0]
     pre = run(ScanInput(np.asarray(points, np.float64), None), settings, seed=0, output=chain.output).pre
     ans = raycasting_scene(gt).compute_closest_points(o3d.core.Tensor(pre.points.astype(np.float32)))
-    near = np.linalg.norm(ans["points"].numpy() - pre.points, axis=1) <= 0.01 * pre.diag
-    true = ans["primitive_normals"].numpy().astype(np.float64)[near]
+    true = ans["primitive_normals"].numpy().astype(np.float64)
+    length = np.linalg.norm(true, axis=1)
+    # nearest triangle within 1 % of the diagonal, and not one of the zero-area faces some models hold
+    near = (np.linalg.norm(ans["points"].numpy() - pre.points, axis=1) <= 0.01 * pre.diag) & (length > 0)
+    true = true[near]
     dot = np.einsum("ij,ij->i", pre.normals[near], true / np.linalg.norm(true, axis=1, keepdims=True))
     if not len(dot):
         return {"normals_flipped": None, "normal_err_deg": None, "noise_est": float(pre.noise_sigma / pre.diag)}
@@ -182,7 +185,7 @@ def stats(rows: list[dict]) -> dict:
         return s
 
     def agg(fn, key, rs=rows):
-        vals = [r[key] for r in rs if r.get(key) is not None]
+        vals = [r[key] for r in rs if r.get(key) is not None and np.isfinite(r[key])]
         return float(fn(vals)) if vals else None
 
     s.update({f"median_{k}": agg(np.median, k) for k in ("cd", "cd_surface", "fscore", "iou")})
