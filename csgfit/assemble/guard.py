@@ -23,8 +23,11 @@ __all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "MAX_REA
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
 WORSE_THAN_HULL_FLOOR = 0.01
-#: The fitted solid may reach this far (fraction of the diagonal) past the scan's bounding box.
-MAX_REACH_FRAC = 0.03
+#: The fitted solid may reach this far (fraction of the diagonal) past the scan's bounding box. Generous on
+#: purpose: a scan seen from above only ends short of the part's underside (by 4-6 % of the diagonal on the
+#: InverseCSG models, benchmarks/scans.py), and a tree that closes it is right; a primitive fitted to something
+#: else (stray points, a fillet's arc as a cylinder of several diagonals) reaches much further.
+MAX_REACH_FRAC = 0.25
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005

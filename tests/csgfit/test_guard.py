@@ -39,7 +39,7 @@ def test_check_fit_tells_a_box_from_a_wild_cylinder():
     # a solid reaching past the scan is wild even where it explains the scan well (a ball over a box's top)
     far = trimesh.util.concatenate([box, trimesh.creation.icosphere(radius=0.5).apply_translation((0, 0, 2.0))])
     stray = check_fit(pts, far)
-    assert stray.reach > 0.03 and stray.wild
+    assert stray.reach > 0.25 and stray.wild
 
 
 @pytest.mark.parametrize("kind", ["box", "l_bracket"])
