@@ -209,6 +209,11 @@ def make_scenes_command(
     noise: float = typer.Option(0.0, "--noise", min=0.0, help="noise sigma as a fraction of the diagonal"),
     outliers: float = typer.Option(0.0, "--outliers", min=0.0, max=1.0, help="fraction of outliers"),
     random_pose: bool = typer.Option(False, "--random-pose", help="random rotation/translation per part"),
+    scanner: Optional[str] = typer.Option(None, "--scanner", help="scan with the virtual scanner instead of "
+                                          "area-uniform sampling: full_clean, full_noisy or top4_noisy "
+                                          "(xyz only, random pose, mm; see csgfit.scanner)"),
+    diag_mm: Optional[float] = typer.Option(None, "--diag-mm", min=1e-6, help="with --scanner: scale each part "
+                                            "to this diagonal in mm"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
     verbose: bool = typer.Option(False, "-v", "--verbose", help="tracebacks on errors"),
 ) -> None:
@@ -216,11 +221,22 @@ def make_scenes_command(
     run = _run_of(ctx, verbose)
 
     def body():
-        from .scenes import write_scenes
+        from .exceptions import ParameterError
+        from .scenes import scanner_preset, write_scenes
 
+        if scanner is None:
+            if diag_mm is not None:
+                raise ParameterError("--diag-mm needs --scanner")
+            kwargs = {"noise": noise, "outliers": outliers}
+        else:
+            if noise or outliers:
+                raise ParameterError("--noise / --outliers describe area-uniform scans; the scanner presets "
+                                     "set their own corruption")
+            overrides = {"points": n_points} if diag_mm is None else {"points": n_points, "diag_mm": diag_mm}
+            kwargs = {"scanner": scanner_preset(scanner, **overrides)}
         out.mkdir(parents=True, exist_ok=True)
         folders = write_scenes(n, seed, out, n_points=n_points, random_pose=random_pose, progress=not quiet,
-                               noise=noise, outliers=outliers)
+                               **kwargs)
         if not quiet:
             _console().print(f"wrote {len(folders)} scenes to {out}")
     _guard(run, body)

@@ -219,3 +219,20 @@ def test_write_scene_with_a_scanner(tmp_path):
     assert np.allclose(posed_tree(scene.tree, scan).aabb(), scan.mesh.bounds, atol=1e-6 * scan.diag)
     with pytest.raises(ParameterError, match="noise"):
         write_scene(scene, tmp_path, scanner=SCANNER_PRESETS["full_clean"], noise=0.01)
+
+
+def test_make_scenes_with_the_scanner_writes_xyz_scans_in_mm(tmp_path):
+    from csgfit.cli import main
+    from csgfit.io import read_cloud
+
+    from scipy.spatial import ConvexHull
+    from scipy.spatial.distance import pdist
+
+    assert main(["make-scenes", "--n", "1", "--seed", "3", "--out", str(tmp_path / "a"), "--n-points", "3000",
+                 "--scanner", "full_clean", "--diag-mm", "120", "-q"]) == 0
+    (scene,) = (tmp_path / "a").iterdir()
+    cloud = read_cloud(scene / "scan.ply")
+    assert cloud.normals is None and 1500 < len(cloud.points) < 6000
+    hull = cloud.points[ConvexHull(cloud.points).vertices]
+    assert 60.0 < float(pdist(hull).max()) <= 120.0 + 1e-6  # the part's diameter: at most its 120 mm diagonal
+    assert main(["make-scenes", "--n", "1", "--out", str(tmp_path / "b"), "--diag-mm", "3", "-q"]) == 4
