@@ -58,7 +58,7 @@ _HELP = """Fit a CSG tree of supershape primitives to a 3D scan.
   csgfit SCAN -o tree.json [--mesh out.stl] [--scad out.scad] [--png out.png]
                            [--pipeline NAME] [--seed N] [--threads N] [-v|-q]
   csgfit mesh tree.json -o out.stl
-  csgfit make-scenes --n 50 --seed 0 --out DIR
+  csgfit make-scenes --n 50 --seed 0 --out DIR [--scanner top4_noisy]
 
 Fitting is the default command: `csgfit SCAN ...` is `csgfit fit SCAN ...` (see `csgfit fit --help`).
 Exit codes: 0 ok, 2 input file / usage, 3 invalid cloud, 4 parameter, 5 output, 6 pipeline,
