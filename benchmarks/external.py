@@ -65,6 +65,16 @@ print("@@RESULT@@" + json.dumps(out, default=lambda v: v.item() if hasattr(v, "i
 """
 
 
+#: What a benchmark row keeps of :func:`run_fit`'s result (besides its status).
+FIT_FIELDS = ("n_prims", "kinds", "seconds", "wall_seconds", "timings", "peak_rss_mb", "fit_metrics", "mesh",
+              "max_primitives")
+
+
+def fit_fields(res: dict) -> dict:
+    """The csgfit fields of a benchmark row from :func:`run_fit`'s result: method, status and FIT_FIELDS."""
+    return {"method": "csgfit", "status": res["status"], **{k: res.get(k) for k in FIT_FIELDS}}
+
+
 def run_fit(scan, out_dir, stem: str, *, threads: int, timeout: float, seed: int = 0,
             pipeline: str = "default") -> dict:
     """Run ``fit_primitives`` on a scan file in a fresh subprocess (own process group, killed on timeout).
@@ -276,11 +286,7 @@ def main() -> None:
         res = run_fit(scan, Path(args.out) / name, variant, threads=args.threads, timeout=args.timeout,
                       pipeline=args.pipeline)
         points = read_cloud(scan).points
-        row = {"model": name, "variant": variant, "method": "csgfit", **info[name],
-               "status": res["status"], "n_prims": res.get("n_prims"), "kinds": res.get("kinds"),
-               "seconds": res.get("seconds"), "wall_seconds": res.get("wall_seconds"), "timings": res.get("timings"),
-               "peak_rss_mb": res.get("peak_rss_mb"), "fit_metrics": res.get("fit_metrics"), "mesh": res.get("mesh"),
-               "max_primitives": res.get("max_primitives")}
+        row = {"model": name, "variant": variant, **info[name], **fit_fields(res)}
         row.update(evaluate_row(gt(name), res.get("mesh"), score_iou=info[name]["score_iou"], points=points))
         if res.get("error"):
             row["error"] = res["error"]

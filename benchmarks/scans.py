@@ -43,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, relative_paths, write_result  # noqa: E402
-from external import (DATA, REPO, diagnose, evaluate_row, fmt, run_fit, scad_primitive_count,  # noqa: E402
+from external import (DATA, REPO, diagnose, evaluate_row, fit_fields, fmt, run_fit, scad_primitive_count,  # noqa: E402
                       summarize, table)
 
 SETTINGS = ("uniform_xyz", "full_clean", "full_noisy", "top4_noisy")
@@ -258,11 +258,7 @@ def main() -> None:
             common = {"model": part["name"], "group": part["group"], "kind": part.get("kind"), "setting": setting,
                       "seed": part["seed"], "score_iou": part["score_iou"], "gt_prims": part["gt_prims"],
                       "n_points": len(pts), "n_stray": n_stray, "diag": diag, **scan_clues(pts, gt, diag)}
-            row = {**common, "method": "csgfit", "status": res["status"], "n_prims": res.get("n_prims"),
-                   "kinds": res.get("kinds"), "seconds": res.get("seconds"), "wall_seconds": res.get("wall_seconds"),
-                   "timings": res.get("timings"), "peak_rss_mb": res.get("peak_rss_mb"),
-                   "fit_metrics": res.get("fit_metrics"), "mesh": res.get("mesh"),
-                   "max_primitives": res.get("max_primitives"),
+            row = {**common, **fit_fields(res),
                    **score(gt, res.get("mesh"), pts, score_iou=part["score_iou"]),
                    **normal_clues(pts, gt, args.pipeline)}
             if res.get("error"):

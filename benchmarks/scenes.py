@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, relative_paths, write_result  # noqa: E402
-from external import (BASELINES, REPO, baseline_meshes, diagnose, evaluate_row, fmt, run_fit,  # noqa: E402
+from external import (BASELINES, REPO, baseline_meshes, diagnose, evaluate_row, fit_fields, fmt, run_fit,  # noqa: E402
                       summarize, table)
 
 VARIANTS = {"clean": {}, "noisy": {"noise": 0.005, "outliers": 0.01}, "partial": {"n_views": 3}}
@@ -77,11 +77,7 @@ def main() -> None:
         score_iou = valid(scene.mesh)
         common = {"scene": scene.name, "kind": scene.kind, "seed": seed, "variant": variant,
                   "gt_prims": scene.tree.n_primitives, "score_iou": score_iou, "n_points": len(pts)}
-        row = {**common, "method": "csgfit", "status": res["status"], "n_prims": res.get("n_prims"),
-               "kinds": res.get("kinds"), "seconds": res.get("seconds"), "wall_seconds": res.get("wall_seconds"),
-               "timings": res.get("timings"), "peak_rss_mb": res.get("peak_rss_mb"),
-               "fit_metrics": res.get("fit_metrics"), "mesh": res.get("mesh"),
-               "max_primitives": res.get("max_primitives"),
+        row = {**common, **fit_fields(res),
                **evaluate_row(scene.mesh, res.get("mesh"), score_iou=score_iou, points=pts)}
         if res.get("error"):
             row["error"] = res["error"]
