@@ -66,7 +66,8 @@ def check_model(model: str, tree_path: Path, out: Path) -> dict:
     mesh = mesh_of(tree)
     row["mesh_volume"] = float(mesh.volume)
     # bodies: connected parts of positive volume (a negative one is the inner wall of a cavity)
-    row["mesh_components"] = int(sum(part.volume > 0 for part in mesh.split(only_watertight=False))) if len(mesh.faces) else 0
+    parts = mesh.split(only_watertight=False) if len(mesh.faces) else []
+    row["mesh_components"] = int(sum(part.volume > 0 for part in parts))
     row["mesh_volume_fine"] = float(mesh_of(tree, n_theta=2 * 128, n_phi=2 * 64).volume)
     t = time.perf_counter()
     try:
