@@ -86,6 +86,15 @@ class CSGFit:
 
         return dumps_tree_json(self.tree, **self._doc_kwargs())
 
+    def to_step(self, path: str | os.PathLike, **kwargs):
+        """Write the tree as a STEP file of exact B-rep solids (OpenCASCADE, the ``cad`` extra); returns the path.
+
+        ``kwargs`` go to :func:`csgfit.step.export_step` (``freeform="bspline"`` or ``"faceted"``)."""
+        from .step import export_step
+
+        n_theta, n_phi = self.mesh_resolution
+        return export_step(self.tree, path, **{"n_theta": n_theta, "n_phi": n_phi, **kwargs})
+
     def save(self, path: str | os.PathLike):
         """Write tree.json atomically; returns the path."""
         from .csg.serialize import write_tree_json

@@ -169,6 +169,7 @@ def fit_command(
     output: Path = typer.Option(..., "-o", "--output", help="tree.json to write", show_default=False),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="also write the solid (.stl, .ply, .obj, .glb, .off)"),
     scad: Optional[Path] = typer.Option(None, "--scad", help="also write an OpenSCAD program"),
+    step: Optional[Path] = typer.Option(None, "--step", help="also write a STEP file of exact solids (.step)"),
     png: Optional[Path] = typer.Option(None, "--png", help="also render scan + fit views (.png)"),
     pipeline: str = typer.Option("default", "--pipeline", "-p", help="pipeline name or YAML path"),
     seed: int = typer.Option(0, "--seed", min=0, help="random seed (same seed, same tree.json)"),
@@ -181,7 +182,7 @@ def fit_command(
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG outputs)."""
     run = _run_of(ctx, verbose)
     _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
-                             strict))
+                             strict, step))
 
 
 @app.command("mesh")
@@ -329,15 +330,15 @@ def _invoke(args: list[str], run: _Run) -> int:
 # ------------------------------------------------------------------------------------------------
 # commands
 # ------------------------------------------------------------------------------------------------
-def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False):
+def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None):
     import warnings
 
     from ._atomic import check_output_path
     from .api import fit_primitives
     from .exceptions import FallbackError, FitWarning, OutputError
 
-    outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"))
-                                    if p is not None]
+    outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"),
+                                                             (step, "step")) if p is not None]
     dests = [check_output_path(p) for p, _ in outputs]  # fail before minutes of work
     if len(set(dests)) != len(dests):
         raise OutputError("two outputs name the same file; give each output its own path")
@@ -347,6 +348,12 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         if mesh.suffix.lower() not in MESH_FORMATS:
             raise OutputError(f"unsupported mesh extension {mesh.suffix or '(none)'!r} for {str(mesh)!r}; "
                               f"expected one of {', '.join(MESH_FORMATS)}")
+    if step is not None:
+        from .step import STEP_EXTENSIONS
+
+        if step.suffix.lower() not in STEP_EXTENSIONS:
+            raise OutputError(f"unsupported STEP extension {step.suffix or '(none)'!r} for {str(step)!r}; "
+                              f"expected one of {', '.join(STEP_EXTENSIONS)}")
     console = _console()
     t0 = time.perf_counter()
 
@@ -376,6 +383,8 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         from .export import export_scad
 
         writers.append((scad, lambda tmp: export_scad(fit.tree, tmp)))
+    if step is not None:
+        writers.append((step, lambda tmp: fit.to_step(tmp)))
     if png is not None:
         from .render import render_fit
 

@@ -231,3 +231,17 @@ def test_invalid_bspline_falls_back_to_faceted(monkeypatch):
     prim = Primitive.from_template("rounded_box", [0, 0, 0], [1, 1, 1])
     check = solid_check(primitive_solid(prim, n_theta=16, n_phi=8))
     assert check.ok and check.volume == pytest.approx(prim.to_trimesh(16, 8).volume, rel=1e-9)
+
+
+def test_cli_step_output_of_a_fit_is_one_valid_solid(tmp_path):
+    from pathlib import Path
+
+    from csgfit.cli import main
+
+    example = Path(__file__).resolve().parents[2] / "examples" / "plate_holes.ply"
+    out = tmp_path / "part.step"
+    assert main([str(example), "-o", str(tmp_path / "tree.json"), "--step", str(out), "--threads", "1", "-q"]) == 0
+    check = solid_check(read_step(out))
+    assert check.ok and check.n_solids == 1
+    assert main([str(example), "-o", str(tmp_path / "t2.json"), "--step", str(tmp_path / "part.stl"), "-q"]) == 5
+    assert not (tmp_path / "t2.json").exists()
