@@ -150,6 +150,10 @@ def _arm(moment: str, report: str, out_dir: str) -> None:
 
 
 def _run() -> None:
+    # A program started from a terminal has Python's SIGINT handler; one started in the background by a
+    # non-interactive shell (a CI job, `make test &`, nohup) inherits SIGINT *ignored*, and csgfit then rightly
+    # leaves it ignored. The cases here are about a user's Ctrl-C, so start as the terminal would.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     moment, report, *args = sys.argv[1:]
     if sys.path and os.path.abspath(sys.path[0] or ".") == os.path.dirname(os.path.abspath(__file__)):
         del sys.path[0]  # this folder holds tests, not modules
