@@ -202,8 +202,9 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
 
 def _guarded(chain, out, seed: int):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
-    convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and when that is no better the
-    hull is returned as ``fallback: "convex_hull"`` with a :class:`~csgfit.exceptions.FitWarning`.
+    convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and
+    when that is no better the hull is returned as ``fallback: "convex_hull"`` with a
+    :class:`~csgfit.exceptions.FitWarning`.
 
     Returns (Assembled, FitCheck or None, retried)."""
     import warnings
@@ -226,7 +227,7 @@ def _guarded(chain, out, seed: int):
     if out.fits:
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, ()), settings, seed=seed, output=chain.output)
-        check2 = check_fit(P, again.build.mesh, seed=seed)
+        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
         if not again.build.metrics.get("fallback") and not check2.wild:
             return again, check2, True
     res = chain.output.mesh_resolution
@@ -240,4 +241,4 @@ def _guarded(chain, out, seed: int):
            f"reached {check.reach:.2f} of the diagonal past the scan")
     warnings.warn(f"the fitted tree {why}; returned the convex hull instead", FitWarning, stacklevel=3)
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
-    return replace(out, build=build), check_fit(P, mesh, seed=seed), bool(out.fits)
+    return replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd), bool(out.fits)

@@ -55,10 +55,12 @@ class FitCheck:
         return self.worse_than_hull or self.reach > MAX_REACH_FRAC
 
 
-def check_fit(points, mesh, *, seed: int = 0) -> FitCheck:
+def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None) -> FitCheck:
     """Compare a fitted mesh with the convex hull of ``points`` (see the module docstring).
 
-    An empty or missing mesh counts as infinitely far. Shapes: points (N, 3) -> FitCheck
+    ``hull_cd``: the hull's distance from an earlier check of the same points and seed (it depends on nothing
+    else), so a second fit of one scan does not build and sample the hull again. An empty or missing mesh counts
+    as infinitely far. Shapes: points (N, 3) -> FitCheck
     """
     import trimesh
 
@@ -66,7 +68,8 @@ def check_fit(points, mesh, *, seed: int = 0) -> FitCheck:
 
     P = np.asarray(points, dtype=np.float64)
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
-    hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed) / diag
+    if hull_cd is None:
+        hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed) / diag
     if mesh is None or len(mesh.faces) == 0:
         return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"))
     lo, hi = np.asarray(mesh.bounds)
