@@ -3,6 +3,9 @@
 All shape math is :mod:`regpn.supershape`'s; this module only moves points between the world and
 the primitive's local frame, ``local = R^T (p - t) / s``, and back, ``p = R (s * local) + t``.
 
+Cones (frustums) and tori are not supershapes: their ``shape`` is one parameter (cone taper, torus tube
+ratio) and their unit shapes live in :mod:`csgfit.revolved`.
+
 Boxes, cylinders, spheres and rounded boxes are supershapes with fixed symmetry numbers and
 exponents (:data:`KIND_PARAMS`). Box-like shapes use the bounded exponent
 :data:`BOX_EXPONENT` = 100 (0.02 % inside-test disagreement with the exact cube, CSG_NOTES lesson 5)
@@ -23,20 +26,23 @@ from regpn.params import PARAM_NAMES, TEMPLATES
 from regpn.params import ParameterError as _RegpnParameterError
 from regpn.params import validate_params
 
+from . import revolved
 from .exceptions import ParameterError
 from .geometry import rotation_to_axis
 
 __all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "DEFAULT_RESOLUTION", "kind_params",
            "quaternion_from_matrix", "matrix_from_quaternion"]
 
-#: Primitive labels; "supershape" is any free shape.
-KINDS: tuple[str, ...] = ("box", "cylinder", "sphere", "rounded_box", "supershape")
+#: Primitive labels; "supershape" is any free shape; "cone" and "torus" are not supershapes.
+KINDS: tuple[str, ...] = ("box", "cylinder", "sphere", "rounded_box", "supershape", "cone", "torus")
 #: Exponent of box faces and cylinder caps: large enough to be flat, bounded (CSG_NOTES lesson 5).
 BOX_EXPONENT = 100.0
 #: Default mesh grid (n_theta, n_phi); corner-aligned.
 DEFAULT_RESOLUTION = (128, 64)
 #: Kinds whose meshes need corner-aligned grids.
 _ALIGNED_KINDS = frozenset({"box", "cylinder", "rounded_box"})
+#: Kinds whose tree.json leaves carry named dimensions ("dims").
+_DIMENSIONED_KINDS = frozenset({"box", "cylinder", "sphere", "cone", "torus"})
 
 
 def kind_params(kind: str, exponent: float = BOX_EXPONENT) -> np.ndarray:
@@ -66,8 +72,9 @@ class Primitive:
 
     Attributes
     ----------
-    shape : ndarray (10,)
-        Supershape parameters [m, n1, n2, n3, M, N1, N2, N3, a, b].
+    shape : ndarray (10,) or (1,)
+        Supershape parameters [m, n1, n2, n3, M, N1, N2, N3, a, b]; for a cone [taper], a torus [tube]
+        (:mod:`csgfit.revolved`).
     translation : ndarray (3,)
         World position of the local origin.
     rotation : ndarray (4,)
@@ -88,12 +95,21 @@ class Primitive:
     name: str = ""
 
     def __post_init__(self) -> None:
-        try:
-            shape = validate_params(self.shape)
-        except _RegpnParameterError as exc:
-            raise ParameterError(str(exc)) from None
-        if shape.shape != (10,):
-            raise ParameterError(f"primitive shape must have 10 parameters, got shape {shape.shape}")
+        if self.kind in revolved.REVOLVED_KINDS:
+            shape = np.asarray(self.shape, dtype=np.float64).reshape(-1)
+            if shape.shape != (1,):
+                raise ParameterError(f"{self.kind} shape must be one parameter "
+                                     f"({revolved.PARAM[self.kind]}), got shape {shape.shape}")
+            problem = revolved.check_param(self.kind, shape[0])
+            if problem:
+                raise ParameterError(problem)
+        else:
+            try:
+                shape = validate_params(self.shape)
+            except _RegpnParameterError as exc:
+                raise ParameterError(str(exc)) from None
+            if shape.shape != (10,):
+                raise ParameterError(f"primitive shape must have 10 parameters, got shape {shape.shape}")
         t = _vector(self.translation, 3, "translation")
         s = _vector(self.scale, 3, "scale", allow_scalar=True)
         if np.any(s <= 0):
@@ -136,6 +152,32 @@ class Primitive:
         return cls(kind_params("sphere"), center, _identity_quaternion(), [radius] * 3, "sphere", name)
 
     @classmethod
+    def cone(cls, center: Sequence[float], axis: Sequence[float], radius_bottom: float, radius_top: float,
+             height: float, *, name: str = "") -> "Primitive":
+        """Frustum of full ``height`` centred at ``center``: ``radius_bottom`` at the end toward ``-axis``,
+        ``radius_top`` toward ``+axis`` (either may be 0, not both; the axis is flipped so that the local
+        bottom is the wider end)."""
+        _check_positive(height, "cone height")
+        r0, r1 = float(radius_bottom), float(radius_top)
+        if not (math.isfinite(r0) and math.isfinite(r1) and min(r0, r1) >= 0 and max(r0, r1) > 0):
+            raise ParameterError(f"cone radii must be finite, >= 0 and not both 0, got {r0!r}, {r1!r}")
+        axis = np.asarray(axis, dtype=np.float64)
+        if r1 > r0:
+            r0, r1, axis = r1, r0, -axis
+        q = quaternion_from_matrix(_frame_for_axis(axis))
+        return cls(np.array([r1 / r0]), center, q, [r0, r0, height / 2.0], "cone", name)
+
+    @classmethod
+    def torus(cls, center: Sequence[float], axis: Sequence[float], major_radius: float, minor_radius: float, *,
+              name: str = "") -> "Primitive":
+        """Ring torus about ``axis`` through ``center``: tube of ``minor_radius`` around the circle of
+        ``major_radius`` (minor < major)."""
+        _check_positive(major_radius, "torus major radius")
+        _check_positive(minor_radius, "torus minor radius")
+        q = quaternion_from_matrix(_frame_for_axis(axis))
+        return cls(np.array([minor_radius / major_radius]), center, q, [major_radius] * 3, "torus", name)
+
+    @classmethod
     def from_template(cls, kind: str, center: Sequence[float] = (0.0, 0.0, 0.0),
                       scale: Sequence[float] | float = (1.0, 1.0, 1.0), rotation: Any = None, *,
                       exponent: float = BOX_EXPONENT, name: str = "") -> "Primitive":
@@ -146,15 +188,17 @@ class Primitive:
     def from_dict(cls, d: Mapping[str, Any]) -> "Primitive":
         """Inverse of :meth:`to_dict`. Raises KeyError/TypeError/ParameterError on bad content."""
         params = d["params"]
-        missing = [p for p in PARAM_NAMES if p not in params]
+        kind = str(d["type"])
+        names = (revolved.PARAM[kind],) if kind in revolved.REVOLVED_KINDS else PARAM_NAMES
+        missing = [p for p in names if p not in params]
         if missing:
             raise ParameterError(f"primitive params missing: {', '.join(missing)}")
         pose = d["pose"]
-        return cls(shape=np.array([float(params[p]) for p in PARAM_NAMES]),
+        return cls(shape=np.array([float(params[p]) for p in names]),
                    translation=np.asarray(pose["translation"], dtype=np.float64),
                    rotation=np.asarray(pose["quaternion"], dtype=np.float64),
                    scale=np.asarray(pose["scale"], dtype=np.float64),
-                   kind=str(d["type"]), name=str(d.get("name", "")))
+                   kind=kind, name=str(d.get("name", "")))
 
     # ------------------------------------------------------------------ frames
     @cached_property
@@ -187,10 +231,13 @@ class Primitive:
 
     # ------------------------------------------------------------------ inside tests
     def inside_outside(self, points):
-        """F of :func:`regpn.supershape.inside_outside` in the local frame (> 0 inside).
+        """F of :func:`regpn.supershape.inside_outside` in the local frame (> 0 inside); cones and tori:
+        :func:`csgfit.revolved.inside_outside`.
 
         Shapes: points (..., 3) -> (...).
         """
+        if self.kind in revolved.REVOLVED_KINDS:
+            return revolved.inside_outside(self.kind, self.shape[0], self.to_local(points))
         return ss.inside_outside(self.to_local(points), self.shape)
 
     def contains(self, points) -> np.ndarray:
@@ -209,6 +256,8 @@ class Primitive:
         Shapes: points (..., 3) -> (...).
         """
         local = self.to_local(points)
+        if self.kind in revolved.REVOLVED_KINDS:  # a local distance, scaled by the mean scale
+            return revolved.inside_outside(self.kind, self.shape[0], local) * float(np.mean(self.scale))
         d = ss.radial_distance(local, self.shape)
         r = np.linalg.norm(local, axis=-1, keepdims=True)
         # at the origin surface_radius looks along +x; use the same direction here
@@ -236,7 +285,10 @@ class Primitive:
         """
         if resolution is not None:
             n_theta, n_phi = resolution
-        verts, faces = ss.mesh(self.shape, *self.mesh_resolution(n_theta, n_phi))
+        if self.kind in revolved.REVOLVED_KINDS:
+            verts, faces = revolved.local_mesh(self.kind, self.shape[0], *self.mesh_resolution(n_theta, n_phi))
+        else:
+            verts, faces = ss.mesh(self.shape, *self.mesh_resolution(n_theta, n_phi))
         return (verts if local else self.to_world(verts)), faces
 
     def to_manifold(self, n_theta: int = DEFAULT_RESOLUTION[0], n_phi: int = DEFAULT_RESOLUTION[1], *,
@@ -251,7 +303,10 @@ class Primitive:
         return ss.to_trimesh(*self.to_mesh(n_theta, n_phi, resolution=resolution))
 
     def volume(self) -> float:
-        """Exact volume of the posed shape: ``regpn.supershape.volume`` times sx * sy * sz."""
+        """Exact volume of the posed shape: ``regpn.supershape.volume`` (cones, tori:
+        :func:`csgfit.revolved.unit_volume`) times sx * sy * sz."""
+        if self.kind in revolved.REVOLVED_KINDS:
+            return revolved.unit_volume(self.kind, self.shape[0]) * float(np.prod(self.scale))
         return float(ss.volume(self.shape)) * float(np.prod(self.scale))
 
     def aabb(self) -> np.ndarray:
@@ -262,16 +317,40 @@ class Primitive:
         verts, _ = self.to_mesh()
         return np.stack([verts.min(0), verts.max(0)])
 
+    def dimensions(self) -> dict[str, float]:
+        """Named dimensions in world units: box ``size_x/y/z`` (edges); cylinder ``radius``, ``height``;
+        sphere ``radius``; cone ``radius_bottom``, ``radius_top``, ``height``; torus ``major_radius``,
+        ``minor_radius``; other kinds their half-extents ``scale_x/y/z``. Non-circular sections (unequal
+        x / y scales) report the mean radius."""
+        s = [float(v) for v in self.scale]
+        r = 0.5 * (s[0] + s[1])
+        if self.kind == "box":
+            return {"size_x": 2 * s[0], "size_y": 2 * s[1], "size_z": 2 * s[2]}
+        if self.kind == "cylinder":
+            return {"radius": r, "height": 2 * s[2]}
+        if self.kind == "sphere":
+            return {"radius": float(np.mean(s))}
+        if self.kind == "cone":
+            return {"radius_bottom": r, "radius_top": r * float(self.shape[0]), "height": 2 * s[2]}
+        if self.kind == "torus":
+            big = float(np.mean(s))
+            return {"major_radius": big, "minor_radius": big * float(self.shape[0])}
+        return {"scale_x": s[0], "scale_y": s[1], "scale_z": s[2]}
+
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:
-        """tree.json leaf: ``{"type", "name", "params": {m: .., ...}, "pose": {translation, quaternion, scale}}``."""
+        """tree.json leaf: ``{"type", "name", "params": {m: .., ...}, "pose": {translation, quaternion, scale}}``
+        (cones: ``params {"taper"}``, tori: ``{"tube"}``)."""
+        names = (revolved.PARAM[self.kind],) if self.kind in revolved.REVOLVED_KINDS else PARAM_NAMES
         out: dict[str, Any] = {
             "type": self.kind,
-            "params": {p: float(v) for p, v in zip(PARAM_NAMES, self.shape)},
+            "params": {p: float(v) for p, v in zip(names, self.shape)},
             "pose": {"translation": [float(v) for v in self.translation],
                      "quaternion": [float(v) for v in self.rotation],
                      "scale": [float(v) for v in self.scale]},
         }
+        if self.kind in _DIMENSIONED_KINDS:
+            out["dims"] = self.dimensions()
         if self.name:
             out["name"] = self.name
         return out

@@ -107,12 +107,12 @@ def segment_ransac_dbscan(data: Preprocessed, settings, *, seed: int = 0, output
 
 
 def fit_regpn_refine(data: Segmented, settings, *, seed: int = 0, output: OutputConfig) -> Fitted:
-    """Regressor (when weights exist) + template starts, refined; one primitive per free/cone segment."""
+    """Regressor (when weights exist) + template starts, refined; one primitive per free segment."""
     return _fit(data, settings, seed)
 
 
 def fit_templates_only(data: Segmented, settings, *, seed: int = 0, output: OutputConfig) -> Fitted:
-    """Template starts only (no regressor), refined; one primitive per free/cone segment."""
+    """Template starts only (no regressor), refined; one primitive per free segment."""
     return _fit(data, settings, seed)
 
 

@@ -65,7 +65,7 @@ def _str(default, choices, doc) -> Param:
     return Param("str", default, doc, choices=tuple(choices))
 
 
-_PRIMITIVE_KINDS = ("plane", "cylinder", "sphere", "cone")
+_PRIMITIVE_KINDS = ("plane", "cylinder", "sphere", "cone", "torus")
 _STARTS = ("regressor", "box", "cylinder", "sphere", "rounded_box")
 
 TOP_LEVEL: dict[str, Param] = {
@@ -91,8 +91,9 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
     },
     "segmentation": {
         "ransac_dbscan": {
-            "shapes": Param("list", ["cylinder", "cone", "sphere", "plane"], "RANSAC shape kinds, tried in this order",
-                            item=_str("plane", _PRIMITIVE_KINDS, "shape kind"), length=(1, 4)),
+            "shapes": Param("list", ["cylinder", "cone", "torus", "sphere", "plane"],
+                            "RANSAC shape kinds, tried in this order",
+                            item=_str("plane", _PRIMITIVE_KINDS, "shape kind"), length=(1, 5)),
             "distance_frac": _float(_AUTO, 1e-5, 0.1, "inlier distance; auto = 3 sigma of the noise", auto=True),
             "min_points": _int(50, 10, 1_000_000, "fewest inliers of a detected shape (and at least 0.25 % of "
                                "the points)"),

@@ -8,6 +8,8 @@ The search can only pick what is proposed here, so the generator is generous and
 * cylinders from cylinder segments, their ends snapped to planes along the axis, extended through the
   part for holes (both ends, either end);
 * spheres from sphere segments, and the fitted primitives of free clusters;
+* cones (frustums) from cone segments, their ends snapped to planes across the axis like cylinders (a
+  countersink is extended through the open side along its slope); tori from torus segments as fitted;
 * the part's oriented bounding box in every frame.
 
 Solid vs cavity comes from the normals: scan normals pointing into a primitive make it a cavity.
@@ -23,8 +25,9 @@ from ..geometry import frame_from_axis
 from ..fit import BOX_SHAPE, CYLINDER_SHAPE, SPHERE_SHAPE, Start
 from .cells import cell_boxes
 from .solids import Candidate, box_candidate, merge_offsets, open_cavity
-from .surfaces import (ALIGN_COS, CylinderSurface, PlaneSurface, SphereSurface, Surfaces,
-                       dominant_frames, surfaces_from_segments)
+from ..primitives import Primitive
+from .surfaces import (ALIGN_COS, ConeSurface, CylinderSurface, PlaneSurface, SphereSurface, Surfaces,
+                       TorusSurface, dominant_frames, surfaces_from_segments)
 
 __all__ = ["Candidate", "Surfaces", "PlaneSurface", "CylinderSurface", "SphereSurface", "surfaces_from_segments",
            "dominant_frames", "generate_candidates", "inside_matrix", "candidate_from_primitive"]
@@ -56,6 +59,11 @@ def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=
     for sph in surfaces.spheres:
         out.append(Candidate("sphere", 1 if sph.outward else -1, SPHERE_SHAPE, np.eye(3), sph.centre,
                              np.full(3, sph.radius), "sphere"))
+    for cone in surfaces.cones:
+        out.extend(_cone_candidates(P, cone, surfaces.planes, tol, margin))
+    for tor in surfaces.tori:
+        prim = Primitive.torus(tor.centre, tor.axis, tor.major, tor.minor)
+        out.append(candidate_from_primitive(prim, 1 if tor.outward else -1, source="torus"))
     for prim, stats, role in free:
         out.append(candidate_from_primitive(prim, role, stats))
     return _dedupe(out, tol)
@@ -63,7 +71,7 @@ def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=
 
 def candidate_from_primitive(prim, role: int, stats=None, source: str = "free") -> Candidate:
     """Wrap a fitted :class:`~csgfit.primitives.Primitive` as a search candidate."""
-    kind = prim.kind if prim.kind in ("box", "cylinder", "sphere") else "supershape"
+    kind = prim.kind if prim.kind in ("box", "cylinder", "sphere", "cone", "torus") else "supershape"
     return Candidate(kind, int(role), np.asarray(prim.shape, float), np.asarray(prim.matrix, float),
                      np.asarray(prim.translation, float), np.asarray(prim.scale, float), source, fit=stats,
                      primitive=prim)
@@ -181,6 +189,36 @@ def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
         centre = cyl.centre + axis * 0.5 * (lo + hi)
         out.append(Candidate("cylinder", role, CYLINDER_SHAPE, R, centre,
                              np.array([cyl.radius, cyl.radius, 0.5 * (hi - lo)]), "cylinder"))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# cones
+# ------------------------------------------------------------------------------------------------
+def _cone_candidates(P, cone, planes, tol, margin):
+    """Frustums of a cone segment: its own extent, ends snapped to planes across the axis, and ends at the
+    part's extent; cavities (countersinks) open past the part along their slope. ``lo``/``hi``: distances
+    from the apex along the axis (the radius there is ``t tan(half_angle)``)."""
+    axis, slope = cone.axis, float(np.tan(cone.half_angle))
+    t_all = (P - cone.apex) @ axis
+    bb = (max(float(t_all.min()), 0.0), float(t_all.max()))
+    caps = [(float(np.median((P[pl.indices] - cone.apex) @ axis)), float(np.sign(pl.normal @ axis)))
+            for pl in planes if abs(float(pl.normal @ axis)) > ALIGN_COS]
+    offs = merge_offsets(np.array([c[0] for c in caps] + list(bb)), tol)
+    lo_s, hi_s = _snap(cone.lo, offs, 3 * tol), _snap(cone.hi, offs, 3 * tol)
+    if lo_s <= tol / max(slope, 1e-9):  # within tol of the apex: a sharp tip
+        lo_s = 0.0
+    role = 1 if cone.outward else -1
+    out = []
+    for lo, hi in sorted({(cone.lo, cone.hi), (lo_s, hi_s), (bb[0], hi_s), (lo_s, bb[1]), (bb[0], bb[1])}):
+        if role < 0:
+            lo = max(0.0, bb[0] - margin) if lo <= bb[0] + tol else lo
+            hi = bb[1] + margin if hi >= bb[1] - tol else hi
+        if hi - lo <= 2 * tol or hi * slope <= tol:
+            continue
+        centre = cone.apex + axis * 0.5 * (lo + hi)
+        prim = Primitive.cone(centre, axis, lo * slope, hi * slope, hi - lo)
+        out.append(candidate_from_primitive(prim, role, source="cone"))
     return out
 
 

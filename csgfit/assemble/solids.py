@@ -8,6 +8,7 @@ import numpy as np
 
 from regpn import supershape as ss
 
+from .. import revolved
 from ..fit import BOX_SHAPE, Start
 
 __all__ = ["Candidate", "box_candidate", "merge_offsets", "open_cavity"]
@@ -39,6 +40,8 @@ class Candidate:
         """World bounding box (2, 3) of the local [-1, 1]^3 cube (free shapes: of their mesh)."""
         if self.kind in ("box", "cylinder", "sphere"):
             corners = _CUBE
+        elif self.kind in revolved.REVOLVED_KINDS:
+            corners = _CUBE * revolved.local_extent(self.kind, self.shape[0])
         else:
             corners, _ = ss.mesh(self.shape, 32, 16)
         w = (corners * self.scale) @ self.rotation.T + self.translation
@@ -49,7 +52,7 @@ class Candidate:
         return Start(self.kind, self.shape, self.rotation, self.translation, self.scale, self.source)
 
     def contains(self, points) -> np.ndarray:
-        """Exact inside test of the box/cylinder/sphere limit (supershape F > 0 for free shapes).
+        """Exact inside test of the box/cylinder/sphere limit, cones and tori (supershape F > 0 for free shapes).
 
         Shapes: (S, 3) -> (S,) bool
         """
@@ -60,6 +63,8 @@ class Candidate:
             return (q[:, 0] ** 2 + q[:, 1] ** 2 <= 1.0) & (np.abs(q[:, 2]) <= 1.0)
         if self.kind == "sphere":
             return np.einsum("ij,ij->i", q, q) <= 1.0
+        if self.kind in revolved.REVOLVED_KINDS:
+            return revolved.inside_outside(self.kind, self.shape[0], q) >= 0
         return ss.inside_outside(q, self.shape) > 0
 
 

@@ -2,7 +2,8 @@
 
 Surfaces are re-estimated from each segment's points and normals (plane: mean normal and median offset;
 cylinder: axis from the segment, centre and radius from a circle fit; sphere: algebraic fit), so the
-candidates do not depend on how a detector parametrizes its fits. Frames come from pairs of orthogonal
+candidates do not depend on how a detector parametrizes its fits; cones and tori keep the detector's robust
+least-squares fit.  Frames come from pairs of orthogonal
 dominant directions (plane normals and cylinder axes merged within 6 degrees).
 """
 from __future__ import annotations
@@ -13,7 +14,8 @@ import numpy as np
 
 from ..geometry import axis_from_normals, circle_fit, frame_from_two, orthonormal_basis, sphere_fit
 
-__all__ = ["Surfaces", "PlaneSurface", "CylinderSurface", "SphereSurface", "surfaces_from_segments",
+__all__ = ["Surfaces", "PlaneSurface", "CylinderSurface", "SphereSurface", "ConeSurface", "TorusSurface",
+           "surfaces_from_segments",
            "dominant_frames", "ALIGN_COS"]
 
 ALIGN_COS = np.cos(np.radians(6.0))
@@ -50,19 +52,47 @@ class SphereSurface:
 
 
 @dataclass(frozen=True, eq=False)
+class ConeSurface:
+    """Apex, axis (unit, from the apex into the opening), half angle (radians), [lo, hi] extent of the
+    segment along the axis from the apex (lo > 0); outward as for cylinders (False: a countersink)."""
+
+    apex: np.ndarray
+    axis: np.ndarray
+    half_angle: float
+    lo: float
+    hi: float
+    outward: bool
+    indices: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class TorusSurface:
+    """Centre, axis (unit), major radius R, minor radius r; outward False for a groove."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    major: float
+    minor: float
+    outward: bool
+    indices: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Surfaces:
     planes: tuple
     cylinders: tuple
     spheres: tuple
+    cones: tuple = ()
+    tori: tuple = ()
 
 
 def surfaces_from_segments(points, normals, segments) -> Surfaces:
-    """Plane / cylinder / sphere surfaces of a segmentation, re-estimated from the segments' points.
+    """Plane / cylinder / sphere / cone / torus surfaces of a segmentation (see the module docstring).
 
     Shapes: points (N, 3), normals (N, 3), segments: sequence of ``Segment`` -> Surfaces
     """
     P, Nn = np.asarray(points, float), np.asarray(normals, float)
-    planes, cyls, sphs = [], [], []
+    planes, cyls, sphs, cones, tori = [], [], [], [], []
     for seg in segments:
         idx = np.asarray(seg.indices, dtype=np.int64)
         if len(idx) < 3:
@@ -95,13 +125,23 @@ def surfaces_from_segments(points, normals, segments) -> Surfaces:
             c, r = fit
             outward = float(np.mean(np.einsum("ij,ij->i", p - c, n))) > 0
             sphs.append(SphereSurface(c, r, outward, idx))
-    return Surfaces(tuple(planes), tuple(cyls), tuple(sphs))
+        elif seg.kind == "cone":
+            f = seg.params
+            t = (p - f.apex) @ f.axis
+            if t.min() > 0:
+                cones.append(ConeSurface(np.asarray(f.apex, float), np.asarray(f.axis, float), float(f.half_angle),
+                                         float(t.min()), float(t.max()), bool(seg.convex), idx))
+        elif seg.kind == "torus":
+            f = seg.params
+            tori.append(TorusSurface(np.asarray(f.centre, float), np.asarray(f.axis, float), float(f.major_radius),
+                                     float(f.minor_radius), bool(seg.convex), idx))
+    return Surfaces(tuple(planes), tuple(cyls), tuple(sphs), tuple(cones), tuple(tori))
 
 
 def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.ndarray]:
     """Orthonormal frames (columns = axes) from pairs of orthogonal dominant directions.
 
-    Directions: plane normals and cylinder axes weighted by their point counts, merged up to sign within
+    Directions: plane normals and cylinder / cone / torus axes weighted by their point counts, merged up to sign within
     6 degrees. A direction without an orthogonal partner gets a frame completed by the PCA of the points
     in its orthogonal plane; no directions at all give the PCA frame.
 
@@ -111,7 +151,7 @@ def dominant_frames(surfaces: Surfaces, points, max_frames: int = 6) -> list[np.
 
     dirs: list[list] = []  # [direction, weight]
     items = [(pl.normal, len(pl.indices)) for pl in surfaces.planes]
-    items += [(c.axis, len(c.indices)) for c in surfaces.cylinders]
+    items += [(c.axis, len(c.indices)) for c in (*surfaces.cylinders, *surfaces.cones, *surfaces.tori)]
     for d, w in sorted(items, key=lambda it: -it[1]):
         for entry in dirs:
             c = float(entry[0] @ d)

@@ -1,8 +1,12 @@
-"""tree.json version 1: write and read a CSG tree with its provenance.
+"""tree.json version 2: write and read a CSG tree with its provenance (version-1 files read as well).
+
+Version 2 added the cone and torus leaf types (params ``taper`` / ``tube``) and an informational ``dims``
+object per leaf (named dimensions in scan units, :meth:`~csgfit.primitives.Primitive.dimensions`); a version-1
+document is a valid version-2 document apart from its version number.
 
 Layout (ARCHITECTURE.md; schema in ``csgfit/schemas/tree.schema.json``)::
 
-    {"format": "csgfit.tree", "version": 1,
+    {"format": "csgfit.tree", "version": 2,
      "input": {"file", "n_points", "bbox"}, "tree": <node>, "metrics": {...},
      "pipeline": {"name", "config"}, "seed", "csgfit_version"}
 
@@ -36,7 +40,9 @@ __all__ = ["TREE_FORMAT", "TREE_VERSION", "SIGNIFICANT_DIGITS", "InputSummary", 
            "validate_tree_document", "load_schema", "csgfit_version"]
 
 TREE_FORMAT = "csgfit.tree"
-TREE_VERSION = 1
+TREE_VERSION = 2
+#: Versions this csgfit reads.
+READ_VERSIONS = (1, 2)
 #: Significant digits of floats outside the tree (metrics, bbox, config).
 SIGNIFICANT_DIGITS = 9
 _MAX_MESSAGE = 240
@@ -131,7 +137,7 @@ def read_tree_json(path: str | os.PathLike) -> TreeDocument:
     InputFileError
         If the file is missing or unreadable.
     TreeFormatError
-        If the content is not a valid version-1 tree.json (one-line message naming the problem).
+        If the content is not a valid tree.json of a version in :data:`READ_VERSIONS` (one-line message).
     """
     shown = os.fspath(path)
     try:
@@ -171,15 +177,15 @@ def loads_tree_json(text: str, *, source: str = "<string>") -> TreeDocument:
 
 
 def validate_tree_document(doc: Any, *, source: str = "tree.json") -> None:
-    """Raise :class:`TreeFormatError` unless ``doc`` (parsed JSON) is a valid version-1 document."""
+    """Raise :class:`TreeFormatError` unless ``doc`` (parsed JSON) is a valid document of a readable version."""
     if not isinstance(doc, dict):
         raise TreeFormatError(f"{source}: top level must be a JSON object, got {type(doc).__name__}")
     if doc.get("format") != TREE_FORMAT:
         raise TreeFormatError(f"{source}: not a csgfit tree file (format is {doc.get('format')!r}, "
                               f"expected {TREE_FORMAT!r})")
-    if doc.get("version") != TREE_VERSION:
+    if doc.get("version") not in READ_VERSIONS or isinstance(doc.get("version"), bool):
         raise TreeFormatError(f"{source}: unsupported tree.json version {doc.get('version')!r} "
-                              f"(this csgfit reads version {TREE_VERSION})")
+                              f"(this csgfit reads versions {', '.join(map(str, READ_VERSIONS))})")
     import jsonschema
 
     error = jsonschema.exceptions.best_match(_validator().iter_errors(doc))

@@ -1,7 +1,8 @@
 """Fit one posed supershape to each free cluster of a segmentation (the fit stage's loop).
 
-Which clusters: "free" and "cone" segments holding at least ``min_free_frac`` of the points (and 30), the
-``max_free`` largest; plane / cylinder / sphere segments need no fit (the assembly builds them exactly).
+Which clusters: "free" segments holding at least ``min_free_frac`` of the points (and 30), the
+``max_free`` largest; plane / cylinder / sphere / cone / torus segments need no fit (the assembly builds them
+exactly).
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ class FitConfig:
 
 @dataclass(frozen=True, eq=False)
 class ClusterFit:
-    """A primitive fitted to one free (or cone) segment: segment index, FitResult, point indices."""
+    """A primitive fitted to one free segment: segment index, FitResult, point indices."""
 
     segment: int
     result: FitResult
@@ -52,7 +53,7 @@ class ClusterFit:
 def clusters_to_fit(segments, n_points: int, config: FitConfig) -> list[int]:
     """Indices (ascending) of the segments the fit stage fits, see the module docstring."""
     n_min = max(30, int(config.min_free_frac * n_points))
-    order = [i for i, s in enumerate(segments) if s.kind in ("free", "cone") and len(s.indices) >= n_min]
+    order = [i for i, s in enumerate(segments) if s.kind == "free" and len(s.indices) >= n_min]
     return sorted(sorted(order, key=lambda i: (-len(segments[i].indices), i))[:config.max_free])
 
 

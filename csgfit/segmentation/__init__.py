@@ -1,7 +1,7 @@
 """Segmentation stage: scan -> preprocessed oriented cloud -> analytic surface segments.
 
 ``segment(points, normals)`` preprocesses the scan (voxel down-sample, outlier removal, outward normals,
-noise estimate), detects cylinders, cones, spheres and planes by RANSAC (cylinders keep faceted prisms
+noise estimate), detects cylinders, cones, tori, spheres and planes by RANSAC (cylinders keep faceted prisms
 whole), splits each shape into connected pieces, and groups the left-over points into "free" segments.
 Indices and labels refer to ``Segmentation.points`` (the preprocessed cloud); ``input_labels`` maps
 them back to the caller's points.
@@ -22,7 +22,7 @@ from csgfit.segmentation.errors import SegmentationError, SegmentationInputError
 from csgfit.preprocess.normals import inward_patches
 from csgfit.preprocess.cloud import PreprocessConfig, Preprocessed, preprocess
 from csgfit.segmentation.ransac import Detection, absorb_leftovers, detect_shapes
-from csgfit.segmentation.shapes import ConeFit, CylinderFit, FreeFit, PlaneFit, SphereFit, \
+from csgfit.segmentation.shapes import ConeFit, CylinderFit, FreeFit, PlaneFit, SphereFit, TorusFit, \
     distances_and_alignment, flipped
 
 __all__ = ["segment", "Segmentation", "Segment", "SegmentationConfig", "SegmentationError",
@@ -33,7 +33,7 @@ _MAX_ANGLE_DEG = 45.0
 #: neighbours of the noise and spacing estimates of a cloud segmented as given (``preprocess=False``)
 _AS_GIVEN_NORMAL_K = 20
 
-ShapeFit = Union[PlaneFit, CylinderFit, SphereFit, ConeFit, FreeFit]
+ShapeFit = Union[PlaneFit, CylinderFit, SphereFit, ConeFit, TorusFit, FreeFit]
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,6 +209,9 @@ def _analytic_segment(det: Detection, pts: np.ndarray, nrm: np.ndarray) -> Segme
         fit = CylinderFit(_ro(axis), _ro(base + mid * axis), float(m[6]), _ro(np.array([t.min(), t.max()]) - mid),
                           float(det.arc))
         return Segment("cylinder", _ro(idx), fit, rmse, bool(m[7] > 0))
+    if det.kind == "torus":
+        fit = TorusFit(_ro(m[:3]), _ro(m[3:6]), float(m[6]), float(m[7]), float(det.arc))
+        return Segment("torus", _ro(idx), fit, rmse, bool(m[8] > 0))
     apex, axis = m[:3], m[3:6]
     t = (p - apex) @ axis
     fit = ConeFit(_ro(apex), _ro(axis), float(m[6]), _ro(np.array([t.min(), t.max()])), float(det.arc))

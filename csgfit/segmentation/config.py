@@ -34,11 +34,12 @@ class SegmentationConfig:
     Validity
         cylinders / cones: inlier arc >= ``min_arc_deg`` and >= ``min_arc_fill`` of its angular bins filled;
         spheres: normals cover a cap of ``min_cap_deg``; radii <= ``max_radius_diag`` x diag and >= eps;
-        cone half angle within [``cone_min_deg``, ``cone_max_deg``].
+        cone half angle within [``cone_min_deg``, ``cone_max_deg``]; tori: the arc as cylinders, the normals
+        a cap as spheres, R >= ``torus_min_ratio`` r (ring tori only), R + r <= ``max_radius_diag`` x diag.
     Search
         ``shapes`` detected (order = preference on equal support), ``hypotheses`` per kind per round,
         scored on ``score_points`` remaining points; the ``refine_top`` best per kind are locally refitted;
-        ``cone_prior`` (< 1) makes a cone beat a simpler shape only by a margin; ``snap_axes_deg`` snaps axes and
+        ``cone_prior`` / ``torus_prior`` (< 1) make a cone / torus beat a simpler shape only by a margin; ``snap_axes_deg`` snaps axes and
         plane normals to earlier ones (parallel or orthogonal); stop after ``max_failures`` rounds in a
         row without a new shape or at ``max_shapes``.
     Left-overs
@@ -77,6 +78,8 @@ class SegmentationConfig:
     score_points: int = 2000
     refine_top: int = 4
     cone_prior: float = 0.9
+    torus_prior: float = 0.85
+    torus_min_ratio: float = 1.05
     max_failures: int = 3
     trust_normals: bool | None = None
     absorb_angle_deg: float = 60.0

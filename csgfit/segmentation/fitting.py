@@ -12,7 +12,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from csgfit.geometry import circle_fit, orthonormal_basis, smallest_eigvec, sphere_fit
-from csgfit.segmentation.shapes import distances
+from csgfit.segmentation.shapes import distances, revolution_axis
 
 __all__ = ["algebraic_fit", "least_squares_fit", "model_direction", "with_direction", "snap_direction",
            "arc_span", "cap_spread", "cap_spread_threshold"]
@@ -46,6 +46,8 @@ def algebraic_fit(kind: str, points: np.ndarray, normals: np.ndarray, sign: floa
         cx, cy, r = fit
         centre = cx * e1 + cy * e2 + np.mean(points @ a) * a
         return np.concatenate([a, centre, [r, sign]])
+    if kind == "torus":
+        return _torus_fit(points, normals, sign, axis)
     # cone: all normals make the same angle with the axis, so the normal tips lie on a plane
     a = axis if axis is not None else smallest_eigvec(np.cov(normals.T))
     m = normals.T @ normals
@@ -57,6 +59,29 @@ def algebraic_fit(kind: str, points: np.ndarray, normals: np.ndarray, sign: floa
     if not 0.0 < sin_a < 1.0:
         return None
     return np.concatenate([apex, a, [np.arcsin(sin_a), sign]])
+
+
+def _torus_fit(points, normals, sign, axis=None):
+    """Axis from the normal lines (:func:`revolution_axis`; with ``axis`` given only its position), then the
+    tube circle by a Kasa fit in the half-plane (distance to the axis, height along it)."""
+    a, q, _ = revolution_axis(points[None], normals[None])
+    a, q = a[0], q[0]
+    if axis is not None:  # the best line of direction ``axis``: abar = -C^-1 B^T a
+        rows = np.concatenate([np.cross(points, normals), normals], axis=1)
+        m = rows.T @ rows
+        c = m[3:, 3:] + 1e-12 * np.trace(m[3:, 3:]) * np.eye(3)
+        a = np.asarray(axis, float) / np.linalg.norm(axis)
+        q = np.cross(a, -np.linalg.solve(c, m[3:, :3] @ a))
+    v = points - q
+    z = v @ a
+    rho = np.linalg.norm(v - np.outer(z, a), axis=1)
+    fit = circle_fit(rho, z)
+    if fit is None:
+        return None
+    big, z0, small = fit
+    if not (0.0 < small < big):
+        return None
+    return np.concatenate([q + z0 * a, a, [big, small, sign]])
 
 
 def least_squares_fit(kind: str, model: np.ndarray, points: np.ndarray, normals: np.ndarray, scale: float,
@@ -87,6 +112,8 @@ def least_squares_fit(kind: str, model: np.ndarray, points: np.ndarray, normals:
         d = d / np.linalg.norm(d)
         if kind == "cylinder":
             out[:3], out[3:6], out[6] = d, model[3:6] + x[0] * e1 + x[1] * e2, x[2]
+        elif kind == "torus":
+            out[:3], out[3:6], out[6], out[7] = model[:3] + x[:3], d, x[3], x[4]
         else:
             out[:3], out[3:6], out[6] = model[:3] + x[:3], d, x[3]
         return out
@@ -96,6 +123,9 @@ def least_squares_fit(kind: str, model: np.ndarray, points: np.ndarray, normals:
 
     if kind == "sphere":
         x0 = model[:4].copy()
+    elif kind == "torus":
+        x0 = np.r_[np.zeros(3), model[6], model[7]]
+        x0 = x0 if fix_direction else np.r_[x0, 0.0, 0.0]
     else:
         x0 = np.r_[np.zeros(2 if kind == "cylinder" else 3), model[6]]
         x0 = x0 if fix_direction else np.r_[x0, 0.0, 0.0]
@@ -108,14 +138,14 @@ def least_squares_fit(kind: str, model: np.ndarray, points: np.ndarray, normals:
 
 
 def model_direction(kind: str, model: np.ndarray) -> np.ndarray | None:
-    """Plane normal or cylinder / cone axis of a model; None for spheres. Shapes: (W,) -> (3,)."""
-    return {"plane": model[:3], "cylinder": model[:3], "cone": model[3:6]}.get(kind)
+    """Plane normal or cylinder / cone / torus axis of a model; None for spheres. Shapes: (W,) -> (3,)."""
+    return {"plane": model[:3], "cylinder": model[:3], "cone": model[3:6], "torus": model[3:6]}.get(kind)
 
 
 def with_direction(kind: str, model: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """Copy of ``model`` with its normal / axis replaced (sign of the old one kept)."""
     out = model.copy()
-    sl = slice(3, 6) if kind == "cone" else slice(0, 3)
+    sl = slice(3, 6) if kind in ("cone", "torus") else slice(0, 3)
     out[sl] = direction * np.sign(direction @ model[sl] + 1e-300)
     return out
 

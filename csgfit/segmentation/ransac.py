@@ -1,4 +1,4 @@
-"""Seeded, vectorised RANSAC shape detection on oriented points (planes, cylinders, spheres, cones).
+"""Seeded, vectorised RANSAC shape detection on oriented points (planes, cylinders, spheres, cones, tori).
 
 Each round draws many minimal sets per kind at once (second and third points from the same random grid
 cell as the first, at a random cell size, so small features get sampled), scores all hypotheses on a
@@ -22,13 +22,15 @@ from csgfit.segmentation.config import SegmentationConfig
 from csgfit.segmentation.fitting import (algebraic_fit, arc_span, cap_spread, cap_spread_threshold,
                                          least_squares_fit, model_direction, snap_direction, with_direction)
 from csgfit.segmentation.shapes import (cone_from_three, cylinder_from_three, cylinder_from_two,
-                                        distances_and_alignment, plane_from_point_normal, sphere_from_two)
+                                        distances_and_alignment, plane_from_point_normal, sphere_from_two,
+                                        torus_from_lines)
 
 __all__ = ["Detection", "detect_shapes", "absorb_leftovers"]
 
 _N_LEVELS = 5
 _EXPLAINED = 0.7  # share of a candidate lying on earlier, adjacent surfaces that marks it as a crease band
 _SURVIVE = 0.8  # a later candidate of a round is still trusted when this share of its inliers is left
+_TORUS_POINTS = 6  # oriented points per torus hypothesis (the axis meets their normal lines)
 
 
 @dataclass(frozen=True, eq=False)
@@ -224,6 +226,13 @@ class _Detector:
                 models = np.where(half[:, None], two, three)
                 valid = np.where(half, v2, v3 & ok3 & (third != second))
             valid &= ok2
+        elif kind == "torus":
+            draws = [partners(first) for _ in range(_TORUS_POINTS - 1)]
+            idx = np.stack([first] + [d[0] for d in draws], axis=1)
+            valid = np.all([d[1] for d in draws], axis=0)
+            valid &= np.array([len(set(row)) == _TORUS_POINTS for row in idx.tolist()])
+            models, ok = torus_from_lines(self.p[rem[idx]], self.n[rem[idx]])
+            valid &= ok
         else:  # cone
             third, ok3 = partners(first)
             i, j, k = rem[first], rem[second], rem[third]
@@ -268,6 +277,11 @@ class _Detector:
             ok &= (half >= self.cfg.cone_min_deg) & (half <= self.cfg.cone_max_deg)
             centre = self.p.mean(0)
             ok &= np.linalg.norm(models[:, :3] - centre, axis=1) <= self.diag
+        elif kind == "torus":
+            big, small = models[:, 6], models[:, 7]
+            ok &= (small >= self.eps) & (big >= self.cfg.torus_min_ratio * small)
+            ok &= big + small <= self.cfg.max_radius_diag * self.diag
+            ok &= np.linalg.norm(models[:, :3] - self.p.mean(0), axis=1) <= self.diag
         return ok
 
     # ------------------------------------------------------------------ refits and acceptance
@@ -288,7 +302,7 @@ class _Detector:
             inl = self._inliers(kind, model, rem, scale)
         if len(inl) < self.min_support or not self._covers(kind, model, inl)[0]:
             return None
-        prior = self.cfg.cone_prior if kind == "cone" else 1.0
+        prior = {"cone": self.cfg.cone_prior, "torus": self.cfg.torus_prior}.get(kind, 1.0)
         return _Candidate(prior * len(inl), kind, model, inl)
 
     def _covers(self, kind: str, model: np.ndarray, idx: np.ndarray) -> tuple[bool, float]:
@@ -298,6 +312,10 @@ class _Detector:
         if kind == "sphere":
             return cap_spread(self.n[idx]) >= self.sphere_spread, 1.0
         axis, base = (model[:3], model[3:6]) if kind == "cylinder" else (model[3:6], model[:3])
+        if kind == "torus":  # around the axis, and around the tube (a bead or groove, not a sliver of it)
+            span, fill = arc_span(self.p[idx], axis, base)
+            ok = span * 360.0 >= self.cfg.min_arc_deg and fill >= self.cfg.min_arc_fill
+            return ok and cap_spread(self.n[idx]) >= self.sphere_spread, span
         span, fill = arc_span(self.p[idx], axis, base)
         return span * 360.0 >= self.cfg.min_arc_deg and fill >= self.cfg.min_arc_fill, span
 

@@ -9,12 +9,15 @@ plane      normal (3), offset                           4
 cylinder   axis (3), point on axis (3), radius, sign    8
 sphere     centre (3), radius, sign                     5
 cone       apex (3), axis (3), half angle (rad), sign   8
+torus      centre (3), axis (3), major R, minor r, sign 9
 =========  ==========================================  =====
 
 ``sign`` is +1 when the scan normals point away from the axis / centre (a shaft, a ball: convex) and -1
 when they point toward it (a hole, a cavity). A plane's normal is oriented like the scan normals. The cone
 axis points from the apex into the opening; its outward (away from the axis) surface normal is
-``cos(a) u - sin(a) axis`` with ``u`` the unit radial direction.
+``cos(a) u - sin(a) axis`` with ``u`` the unit radial direction. A torus is the tube of radius ``r`` around
+the circle of radius ``R`` (``R > r``: a ring torus) about ``axis`` through ``centre``; ``sign`` +1 when the
+normals point away from that circle (a ring, a bead), -1 toward it (a groove).
 """
 
 from __future__ import annotations
@@ -25,12 +28,12 @@ import numpy as np
 
 from csgfit.geometry import orthonormal_basis
 
-__all__ = ["PlaneFit", "CylinderFit", "SphereFit", "ConeFit", "FreeFit", "KINDS", "WIDTH",
+__all__ = ["PlaneFit", "CylinderFit", "SphereFit", "ConeFit", "TorusFit", "FreeFit", "KINDS", "WIDTH",
            "distances_and_alignment", "distances", "flipped", "plane_from_point_normal", "cylinder_from_two",
-           "cylinder_from_three", "sphere_from_two", "cone_from_three"]
+           "cylinder_from_three", "sphere_from_two", "cone_from_three", "torus_from_lines", "revolution_axis"]
 
-KINDS = ("plane", "cylinder", "sphere", "cone")
-WIDTH = {"plane": 4, "cylinder": 8, "sphere": 5, "cone": 8}
+KINDS = ("plane", "cylinder", "sphere", "cone", "torus")
+WIDTH = {"plane": 4, "cylinder": 8, "sphere": 5, "cone": 8, "torus": 9}
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +83,18 @@ class ConeFit:
 
 
 @dataclass(frozen=True, eq=False)
+class TorusFit:
+    """Torus: ``centre`` (3,), ``axis`` (3,) unit, ``major_radius`` R (centre to tube centre), ``minor_radius``
+    r (the tube), ``arc_coverage`` around the axis as for cylinders."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    major_radius: float
+    minor_radius: float
+    arc_coverage: float
+
+
+@dataclass(frozen=True, eq=False)
 class FreeFit:
     """Points that fit no analytic shape: ``centroid`` (3,), axis-aligned ``bbox_min`` / ``bbox_max`` (3,)."""
 
@@ -116,6 +131,8 @@ def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.nda
         dist -= off[:, None]
         np.abs(dist, out=dist)
         return dist, (None if normals is None else n @ normals.T)
+    if kind == "torus":
+        return _evaluate_torus(models, points, normals)
     pp = np.einsum("ij,ij->i", points, points)[None, :]
     if kind == "sphere":
         c, r, s = models[:, :3], models[:, 3], models[:, 4]
@@ -176,6 +193,24 @@ def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.nda
     np.maximum(vv, 0.0, out=vv)
     np.sqrt(vv, out=vv)
     return np.where(on_sheet, rho, vv), align
+
+
+def _evaluate_torus(models: np.ndarray, points: np.ndarray, normals: np.ndarray | None):
+    """Distance to the tube ``| |p - q| - r |`` with ``q`` the nearest point of the tube's centre circle, and
+    the cosine between the scan normal and ``sign (p - q) / |p - q|``."""
+    c, a, big, small, s = models[:, :3], models[:, 3:6], models[:, 6], models[:, 7], models[:, 8]
+    v = points[None, :, :] - c[:, None, :]  # (H, M, 3)
+    t = np.einsum("hmi,hi->hm", v, a)
+    radial = v - t[:, :, None] * a[:, None, :]
+    rho = np.sqrt(np.maximum(np.einsum("hmi,hmi->hm", radial, radial), 1e-300))
+    dr = rho - big[:, None]
+    tube = np.sqrt(np.maximum(dr * dr + t * t, 1e-300))
+    align = None
+    if normals is not None:  # n . (dr u + t a) / tube, u = radial / rho
+        nu = np.einsum("hmi,mi->hm", radial, normals) / rho
+        na = normals @ a.T
+        align = s[:, None] * (dr * nu + t * na.T) / tube
+    return np.abs(tube - small[:, None]), align
 
 
 def _squared_distance_to(centres: np.ndarray, points: np.ndarray, pp: np.ndarray) -> np.ndarray:
@@ -288,6 +323,59 @@ def cone_from_three(p1, n1, p2, n2, p3, n3, min_det: float = 1e-3):
     valid &= (side == side[:, :1]).all(axis=1) & (h > 0).all(axis=1) & (sin_a > 0) & (sin_a < 1)
     half = np.arcsin(np.clip(sin_a, 0.0, 1.0))
     return np.concatenate([apex, a, half[:, None], sign[:, None]], axis=1), valid
+
+
+def revolution_axis(points: np.ndarray, normals: np.ndarray):
+    """Axis of a surface of revolution from oriented points: the line that the normal lines meet best.
+
+    A normal line ``(n, p x n)`` meets the line ``(a, abar)`` when ``a . (p x n) + abar . n = 0``; the least
+    squares solution with ``|a| = 1`` is the smallest eigenvector of a Schur complement (Pottmann & Randrup,
+    "Rotational and helical surface approximation"). Batched; returns (axis (H, 3) unit, point on the axis
+    nearest the origin (H, 3), residual eigenvalue (H,)).
+
+    Shapes: points (H, K, 3), normals (H, K, 3) -> (H, 3), (H, 3), (H,)
+    """
+    rows = np.concatenate([np.cross(points, normals), normals], axis=2)  # (H, K, 6)
+    m = np.einsum("hki,hkj->hij", rows, rows)
+    a_blk, b_blk, c_blk = m[:, :3, :3], m[:, :3, 3:], m[:, 3:, 3:]
+    c_blk = c_blk + 1e-12 * np.trace(c_blk, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    c_inv_bt = np.linalg.solve(c_blk, np.transpose(b_blk, (0, 2, 1)))  # C^-1 B^T
+    schur = a_blk - b_blk @ c_inv_bt
+    vals, vecs = np.linalg.eigh(0.5 * (schur + np.transpose(schur, (0, 2, 1))))
+    a = vecs[:, :, 0]
+    abar = -np.einsum("hij,hj->hi", c_inv_bt, a)
+    return a, np.cross(a, abar), vals[:, 0]
+
+
+def torus_from_lines(points: np.ndarray, normals: np.ndarray):
+    """Torus from K >= 6 oriented points: the axis that their normal lines meet (:func:`revolution_axis`); in
+    the half-plane through the axis the projected normal lines meet at the tube's centre (R, z0), least
+    squares; r is the mean distance of the points to it.
+
+    Shapes: points (H, K, 3), normals (H, K, 3) -> models (H, 9), valid (H,)
+    """
+    a, q, _ = revolution_axis(points, normals)
+    v = points - q[:, None, :]
+    z = np.einsum("hki,hi->hk", v, a)
+    radial = v - z[:, :, None] * a[:, None, :]
+    rho = np.linalg.norm(radial, axis=2)
+    u = radial / np.maximum(rho, 1e-300)[:, :, None]
+    nr, nz = np.einsum("hki,hki->hk", normals, u), np.einsum("hki,hi->hk", normals, a)
+    # line through (rho, z) with direction (nr, nz): its normal (nz, -nr) . (X - (rho, z)) = 0
+    g = np.stack([nz, -nr], axis=2)  # (H, K, 2)
+    rhs = nz * rho - nr * z
+    gtg = np.einsum("hki,hkj->hij", g, g) + 1e-12 * np.eye(2)
+    sol = np.linalg.solve(gtg, np.einsum("hki,hk->hi", g, rhs)[:, :, None])[:, :, 0]
+    big, z0 = sol[:, 0], sol[:, 1]
+    dr, dz = rho - big[:, None], z - z0[:, None]
+    dist = np.sqrt(dr * dr + dz * dz)
+    small = dist.mean(axis=1)
+    side = np.sign(dr * nr + dz * nz)
+    sign = side[:, 0]
+    valid = (side == side[:, :1]).all(axis=1) & np.all(np.isfinite(sol), axis=1)
+    valid &= (small > 0) & (big > small) & (np.abs(dist - small[:, None]).max(axis=1) <= 0.25 * small)
+    centre = q + z0[:, None] * a
+    return np.concatenate([centre, a, big[:, None], small[:, None], sign[:, None]], axis=1), valid
 
 
 def _circumcircle(xy: np.ndarray):

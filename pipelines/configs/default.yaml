@@ -18,7 +18,7 @@ preprocess:
 
 segmentation:
   stage: ransac_dbscan
-  shapes: [cylinder, plane, sphere]   # tried in this order: cylinders before planes (CSG_NOTES lesson 3)
+  shapes: [cylinder, plane, sphere, cone, torus]   # tried in this order: cylinders before planes (CSG_NOTES lesson 3)
   distance_frac: auto       # RANSAC inlier distance; auto = 3 sigma of the estimated noise
   min_points: 50            # fewest inliers of a detected shape (and at least 0.25 % of the points)
   max_shapes: 30            # most shapes extracted

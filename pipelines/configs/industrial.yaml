@@ -15,7 +15,7 @@ preprocess:
 
 segmentation:
   stage: ransac_dbscan
-  shapes: [cylinder, plane, sphere, cone]   # countersinks and chamfers as cones
+  shapes: [cylinder, plane, sphere, cone, torus]   # countersinks and chamfers as cones, fillets and grooves as tori
   distance_frac: auto
   min_points: 150
   max_shapes: 60            # parts with many holes

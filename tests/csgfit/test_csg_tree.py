@@ -126,7 +126,7 @@ def test_tree_json_round_trip(bracket, tmp_path):
     path = _write(bracket, tmp_path / "tree.json")
     doc = json.loads(path.read_text())
     jsonschema.Draft202012Validator(load_schema()).validate(doc)
-    assert doc["format"] == "csgfit.tree" and doc["version"] == 1 and doc["seed"] == 7
+    assert doc["format"] == "csgfit.tree" and doc["version"] == 2 and doc["seed"] == 7
     assert doc["input"]["file"] == "scan.ply" and doc["input"]["n_points"] == 50
     assert doc["metrics"] == {"cd": 0.00123456789, "iou": None, "seconds": {"fit": 1.5}}
     loaded = read_tree_json(path)
@@ -141,6 +141,36 @@ def test_tree_json_round_trip(bracket, tmp_path):
     assert not list(tmp_path.glob(".*tmp*"))
 
 
+def test_version_1_tree_json_still_reads(bracket, tmp_path):
+    """A version-1 file (no cone / torus, no "dims") reads back to the same tree."""
+    doc = json.loads(_write(bracket, tmp_path / "v2.json").read_text())
+    doc["version"] = 1
+
+    def strip(node):
+        node.pop("dims", None)
+        for child in node.get("children", []):
+            strip(child)
+
+    strip(doc["tree"])
+    (tmp_path / "v1.json").write_text(json.dumps(doc))
+    assert read_tree_json(tmp_path / "v1.json").tree == bracket
+
+
+def test_cone_and_torus_round_trip(tmp_path):
+    """Cone and torus leaves (version 2) write their parameter and dimensions and read back bit-exact."""
+    cone = Primitive.cone([1.0, 2.0, 3.0], [0.0, 1.0, 0.2], 2.0, 0.5, 4.0, name="countersink")
+    ring = Primitive.torus([0.0, 0.0, 1.0], [0.0, 0.0, 1.0], 4.0, 1.0)
+    tree = CSGTree.difference(CSGTree.union(cone, ring), Primitive.cylinder([1, 2, 3], [0, 1, 0.2], 0.3, 9.0))
+    path = tmp_path / "t.json"
+    write_tree_json(path, tree)
+    doc = json.loads(path.read_text())
+    leaves = doc["tree"]["children"][0]["children"]
+    assert leaves[0]["params"] == {"taper": 0.25} and leaves[1]["params"] == {"tube": 0.25}
+    assert leaves[0]["dims"] == pytest.approx({"radius_bottom": 2.0, "radius_top": 0.5, "height": 4.0})
+    assert leaves[1]["dims"] == pytest.approx({"major_radius": 4.0, "minor_radius": 1.0})
+    assert read_tree_json(path).tree == tree
+
+
 def test_tree_json_is_sorted_and_deterministic(bracket):
     text = dumps_tree_json(bracket)
     doc = json.loads(text)
@@ -153,11 +183,12 @@ def test_tree_json_is_sorted_and_deterministic(bracket):
     (lambda s: s[: len(s) // 2], "not valid JSON"),
     (lambda s: "[1, 2]", "top level"),
     (lambda s: s.replace('"csgfit.tree"', '"other"'), "format"),
-    (lambda s: s.replace('"version": 1', '"version": 2'), "version 2"),
+    (lambda s: s.replace('"version": 2', '"version": 3'), "version 3"),
     (lambda s: s.replace('"op": "difference"', '"op": "xor"'), "tree/op"),
     (lambda s: s.replace('"n1": 100.0', '"n1": -3', 1), "n1"),
     (lambda s: s.replace('"scale"', '"scales"', 1), "scale"),
-    (lambda s: s.replace('"type": "box"', '"type": "torus"', 1), "type"),
+    (lambda s: s.replace('"type": "box"', '"type": "pyramid"', 1), "type"),
+    (lambda s: s.replace('"type": "box"', '"type": "torus"', 1), "params"),
     (lambda s: s.replace('"quaternion": [', '"quaternion": [0.0, ', 1), "quaternion"),
     (lambda s: s.replace('"seed": 7', '"seed": "seven"'), "seed"),
     (lambda s: s.replace('"cd": 0.00123456789', '"cd": NaN'), "NaN"),

@@ -178,7 +178,9 @@ def test_frozen_and_read_only():
     ({"rotation": [0, 0, 0, 0]}, "quaternion"),
     ({"rotation": [1, 0, 0]}, "rotation"),
     ({"translation": [0, np.nan, 0]}, "translation"),
-    ({"kind": "torus"}, "kind"),
+    ({"kind": "pyramid"}, "kind"),
+    ({"kind": "torus"}, "torus shape must be one parameter"),
+    ({"kind": "cone", "shape": [1.5]}, "taper"),
 ])
 def test_invalid_primitive_raises_parameter_error(kwargs, word):
     args = {"shape": KIND_PARAMS["sphere"], **kwargs}

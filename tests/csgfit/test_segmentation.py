@@ -211,7 +211,7 @@ def test_invalid_input_raises_typed_errors():
     with pytest.raises(InvalidCloudError, match="NaN|Inf|finite"):
         segment(np.r_[cloud, np.full((1, 3), np.nan)])
     with pytest.raises(SegmentationError, match="shapes") as err:
-        SegmentationConfig(shapes=("torus",))
+        SegmentationConfig(shapes=("pyramid",))
     assert isinstance(err.value, ParameterError) and err.value.exit_code == 4
     with pytest.raises(ParameterError, match="normal_angle_deg"):
         SegmentationConfig(normal_angle_deg=95.0)
