@@ -95,6 +95,16 @@ class CSGFit:
         n_theta, n_phi = self.mesh_resolution
         return export_step(self.tree, path, **{"n_theta": n_theta, "n_phi": n_phi, **kwargs})
 
+    def to_report(self, path: str | os.PathLike, *, units: str | None = None, warnings=(),
+                  timings: bool = False):
+        """Write a self-contained HTML report of the fit (verdict, pictures, tree, metrics) atomically; returns
+        the path. ``units``: the scan's unit ("mm") when known; ``warnings``: messages to show with the verdict;
+        ``timings``: include the seconds per stage (then reruns differ; without them the same input and seed
+        give a byte-identical page). See :mod:`csgfit.report`."""
+        from .report import write_report
+
+        return write_report(self, path, units=units, warnings=warnings, timings=timings)
+
     def save(self, path: str | os.PathLike):
         """Write tree.json atomically; returns the path."""
         from .csg.serialize import write_tree_json

@@ -1,7 +1,7 @@
 """The ``csgfit`` command line (typer + rich).
 
     csgfit SCAN -o tree.json [--mesh out.stl|ply|obj|glb] [--scad out.scad] [--png out.png]
-                             [--pipeline NAME] [--seed N] [--threads N] [-v | -q]
+                             [--report out.html] [--pipeline NAME] [--seed N] [--threads N] [-v | -q]
     csgfit mesh tree.json -o out.stl
     csgfit make-scenes --n 50 --seed 0 --out DIR
 
@@ -56,7 +56,7 @@ _HELP = """Fit a CSG tree of supershape primitives to a 3D scan.
 
 \b
   csgfit SCAN -o tree.json [--mesh out.stl] [--scad out.scad] [--png out.png]
-                           [--pipeline NAME] [--seed N] [--threads N] [-v|-q]
+                           [--report out.html] [--pipeline NAME] [--seed N] [--threads N] [-v|-q]
   csgfit mesh tree.json -o out.stl
   csgfit make-scenes --n 50 --seed 0 --out DIR [--scanner top4_noisy]
 
@@ -171,6 +171,10 @@ def fit_command(
     scad: Optional[Path] = typer.Option(None, "--scad", help="also write an OpenSCAD program"),
     step: Optional[Path] = typer.Option(None, "--step", help="also write a STEP file of exact solids (.step)"),
     png: Optional[Path] = typer.Option(None, "--png", help="also render scan + fit views (.png)"),
+    report: Optional[Path] = typer.Option(None, "--report", help="also write an HTML report: verdict, pictures, "
+                                          "tree, metrics (.html)"),
+    report_timings: bool = typer.Option(False, "--report-timings", help="with --report: include the stage "
+                                        "timings (the page then differs between runs)"),
     pipeline: str = typer.Option("default", "--pipeline", "-p", help="pipeline name or YAML path"),
     seed: int = typer.Option(0, "--seed", min=0, help="random seed (same seed, same tree.json)"),
     threads: Optional[int] = typer.Option(None, "--threads", min=1, help="limit compute threads"),
@@ -179,10 +183,10 @@ def fit_command(
     strict: bool = typer.Option(False, "--strict", help="exit 9 when the result is a fallback (e.g. the convex "
                                 "hull), not a fitted tree"),
 ) -> None:
-    """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG outputs)."""
+    """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG / HTML report outputs)."""
     run = _run_of(ctx, verbose)
     _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
-                             strict, step))
+                             strict, step, report, report_timings))
 
 
 @app.command("mesh")
@@ -330,15 +334,18 @@ def _invoke(args: list[str], run: _Run) -> int:
 # ------------------------------------------------------------------------------------------------
 # commands
 # ------------------------------------------------------------------------------------------------
-def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None):
+def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None,
+         report=None, report_timings=False):
     import warnings
 
     from ._atomic import check_output_path
     from .api import fit_primitives
-    from .exceptions import FallbackError, FitWarning, OutputError
+    from .exceptions import FallbackError, FitWarning, OutputError, ParameterError
 
+    if report_timings and report is None:
+        raise ParameterError("--report-timings needs --report")
     outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"),
-                                                             (step, "step")) if p is not None]
+                                                             (step, "step"), (report, "report")) if p is not None]
     dests = [check_output_path(p) for p, _ in outputs]  # fail before minutes of work
     if len(set(dests)) != len(dests):
         raise OutputError("two outputs name the same file; give each output its own path")
@@ -354,6 +361,12 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         if step.suffix.lower() not in STEP_EXTENSIONS:
             raise OutputError(f"unsupported STEP extension {step.suffix or '(none)'!r} for {str(step)!r}; "
                               f"expected one of {', '.join(STEP_EXTENSIONS)}")
+    if report is not None:
+        from .report import REPORT_EXTENSIONS
+
+        if report.suffix.lower() not in REPORT_EXTENSIONS:
+            raise OutputError(f"unsupported report extension {report.suffix or '(none)'!r} for {str(report)!r}; "
+                              f"expected one of {', '.join(REPORT_EXTENSIONS)}")
     console = _console()
     t0 = time.perf_counter()
 
@@ -390,6 +403,9 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
 
         pts = fit.details.segmentation.points
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
+    if report is not None:
+        notes = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
+        writers.append((report, lambda tmp: fit.to_report(tmp, warnings=notes, timings=report_timings)))
     _write_all(run, writers)
     if not quiet:
         _summary(fit, time.perf_counter() - t0, verbose)

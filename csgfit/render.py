@@ -4,7 +4,8 @@
 (``RaycastingScene``: no GL, no display) and shaded by a headlight, so holes and pockets show; below, the scan
 points from the same directions coloured by their signed distance to the fitted surface (blue inside, red
 outside, white on it) with a colour bar in the scan's units. matplotlib's Agg backend; clouds are subsampled
-for display (seeded). Written atomically.
+for display (seeded). Written atomically; :func:`render_fit_png` gives the same picture as PNG bytes. PNGs carry
+no software version, so the same input gives the same bytes.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import numpy as np
 from ._atomic import atomic_save
 from .exceptions import OutputError, ParameterError
 
-__all__ = ["render_fit", "render_points", "shaded_image", "IMAGE_FORMATS"]
+__all__ = ["render_fit", "render_fit_png", "render_points", "shaded_image", "IMAGE_FORMATS"]
 
 IMAGE_FORMATS: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 SCAN_COLOR = "#d62728"
@@ -25,6 +26,8 @@ FIT_COLOR = "#2ca02c"
 _ELEVATION = 25.0
 _FIT_RGB = np.array([0.17, 0.63, 0.17])
 _PIXELS = 360
+#: PNG text chunks: none (matplotlib's default "Software" names its version; the bytes would follow it).
+_PNG_METADATA = {"Software": None}
 
 
 def render_fit(points: Any, mesh: Any, path: str | os.PathLike, views: int = 3, *, max_points: int = 6000,
@@ -51,6 +54,20 @@ def render_fit(points: Any, mesh: Any, path: str | os.PathLike, views: int = 3, 
     Path
     """
     _check_args(path, views)
+    return _save(_fit_figure(points, mesh, views, max_points, seed, title, dpi, units), path)
+
+
+def render_fit_png(points: Any, mesh: Any, views: int = 3, *, max_points: int = 6000, seed: int = 0,
+                   title: str | None = None, dpi: int = 100, units: str = "") -> bytes:
+    """The picture of :func:`render_fit` as PNG bytes, without a file (the same drawing; the same input
+    gives the same bytes)."""
+    _check_args(None, views)
+    return _png_bytes(_fit_figure(points, mesh, views, max_points, seed, title, dpi, units))
+
+
+def _fit_figure(points, mesh, views: int, max_points: int, seed: int, title: str | None, dpi: int,
+                units: str):
+    """The figure of :func:`render_fit`."""
     pts = _cloud(points)
     solid = _as_mesh(mesh)
     rng = np.random.default_rng(seed)
@@ -86,7 +103,7 @@ def render_fit(points: Any, mesh: Any, path: str | os.PathLike, views: int = 3, 
         bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=fig.axes[-1], shrink=0.6, pad=0.02)
         bar.set_label(f"signed distance{f' ({units})' if units else ''}: + outside the fit", fontsize=7)
         bar.ax.tick_params(labelsize=6)
-    return _save(fig, path)
+    return fig
 
 
 def shaded_image(mesh, azim: float, elev: float, lo=None, hi=None, size: int = _PIXELS) -> np.ndarray:
@@ -149,8 +166,8 @@ def _render(layers: Sequence[tuple[np.ndarray, str, str]], path, views: int, max
 
 
 def _check_args(path, views) -> None:
-    ext = Path(path).suffix.lower()
-    if ext not in IMAGE_FORMATS:
+    ext = None if path is None else Path(path).suffix.lower()
+    if ext is not None and ext not in IMAGE_FORMATS:
         raise OutputError(f"unsupported image extension {ext or '(none)'!r} for {os.fspath(path)!r}; "
                           f"expected one of {', '.join(IMAGE_FORMATS)}")
     if not (isinstance(views, (int, np.integer)) and 1 <= views <= 8):
@@ -190,9 +207,17 @@ def _save(fig, path) -> Path:
     fmt = Path(path).suffix.lower().lstrip(".").replace("jpg", "jpeg")
 
     def write(tmp: str) -> None:
-        fig.savefig(tmp, format=fmt)
+        fig.savefig(tmp, format=fmt, **({"metadata": _PNG_METADATA} if fmt == "png" else {}))
 
     return atomic_save(path, write)
+
+
+def _png_bytes(fig) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", metadata=_PNG_METADATA)
+    return buffer.getvalue()
 
 
 def _signed_deviation(mesh, points: np.ndarray) -> np.ndarray:
