@@ -75,7 +75,8 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
 
     With ``parametric`` (default) boxes, cylinders and spheres (:func:`exact_kind`) are ``cube`` /
     ``cylinder`` / ``sphere`` with their dimensions in variables (``box_1_size``, ``cylinder_2_r``,
-    ``cylinder_2_h``, ``sphere_3_r``) inside ``multmatrix(<name>_pose)``, the rigid pose ``[R | t]``; a
+    ``cylinder_2_h``, ``sphere_3_r``), cones ``cylinder(r1, r2, h)`` and tori ``rotate_extrude()`` of a
+    ``circle`` (``torus_4_R``, ``torus_4_r``) inside ``multmatrix(<name>_pose)``, the rigid pose ``[R | t]``; a
     comment above each gives its dimensions and position in the scan's units. Elliptic cylinders and
     ellipsoids are the unit shape under ``scale``. Free-form supershapes (and every primitive when
     ``parametric`` is False) are ``multmatrix(<name>_pose) polyhedron(points, faces)`` with the unit
@@ -93,7 +94,7 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
     n_exact = sum(k is not None for k in kinds)
     decimals = _comment_decimals(prims)
     lines = [f"// csgfit CSG tree: {tree.expression()}",
-             f"// {len(prims)} primitive(s): {n_exact} parametric (cube / cylinder / sphere), "
+             f"// {len(prims)} primitive(s): {n_exact} parametric (cube / cylinder / sphere / cone / torus), "
              f"{len(prims) - n_exact} polyhedron (supershape meshed at {n_theta} x {n_phi}); "
              "lengths in the scan's units",
              f"$fn = {int(n_theta)};", ""]
@@ -110,8 +111,11 @@ def exact_kind(prim: Primitive) -> str | None:
     Flat faces count as exact from the exponent :data:`EXACT_EXPONENT` on: the template's 100 leaves the box
     0.05 % of its volume short of the cube, the cylinder 0.03 % (rounded edges and corners); CAD output
     (STEP, parametric OpenSCAD) writes the exact solid. The kind label is not consulted: a rounded box or a
-    free shape is never exact, a "supershape" with a box's parameters is a box.
+    free shape is never exact, a "supershape" with a box's parameters is a box. Cones and tori are always
+    exact (``"cone"``, ``"torus"``).
     """
+    if prim.kind in ("cone", "torus"):
+        return prim.kind
     m, n1, n2, n3, big_m, big_n1, big_n2, big_n3, a, b = (float(v) for v in prim.shape)
     if a != 1.0 or b != 1.0:
         return None
@@ -206,6 +210,22 @@ def _scad_module(prim: Primitive, kind: str | None, name: str, decimals: int, n_
                 f"{name}_radii = {_scad_vec([sx, sy])};", h, *head,
                 f"module {name}() multmatrix({name}_pose) scale([{name}_radii[0], {name}_radii[1], 1]) "
                 f"cylinder(r = 1, h = {name}_h, center = true);"]
+    if kind == "cone":
+        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        r1, r2, h = sx, sx * float(prim.shape[0]), 2.0 * sz
+        radii = [f"{name}_r1 = {_scad_num(r1)};", f"{name}_r2 = {_scad_num(r2)};", f"{name}_h = {_scad_num(h)};"]
+        fix = "" if sx == sy else f"scale([1, {_scad_num(sy / sx)}, 1]) "
+        return [f"// cone{label} r1={_dim(r1, decimals)} r2={_dim(r2, decimals)} h={_dim(h, decimals)} {where}, "
+                f"axis ({axis}) toward r2", *radii, *head,
+                f"module {name}() multmatrix({name}_pose) {fix}cylinder(r1 = {name}_r1, r2 = {name}_r2, "
+                f"h = {name}_h, center = true);"]
+    if kind == "torus":
+        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        big, small = float(np.mean(prim.scale)), float(np.mean(prim.scale)) * float(prim.shape[0])
+        return [f"// torus{label} R={_dim(big, decimals)} r={_dim(small, decimals)} {where}, axis ({axis})",
+                f"{name}_R = {_scad_num(big)};", f"{name}_r = {_scad_num(small)};", *head,
+                f"module {name}() multmatrix({name}_pose) rotate_extrude() translate([{name}_R, 0]) "
+                f"circle(r = {name}_r);"]
     if sx == sy == sz:
         return [f"// sphere{label} r={_dim(sx, decimals)} {where}", f"{name}_r = {_scad_num(sx)};", *head,
                 f"module {name}() multmatrix({name}_pose) sphere(r = {name}_r);"]

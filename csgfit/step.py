@@ -8,7 +8,10 @@ frame, moved into the world by its pose ``p = R (s * local) + t``:
 * cylinder: radius ``scale[0]``, height ``2 * scale[2]`` along local z; unequal ``scale[0]`` and
   ``scale[1]`` give an elliptic cylinder (an extruded ``gp_Elips``, still analytic);
 * sphere: radius ``scale[0]``; unequal scales give an ellipsoid, the sphere put through the affine map
-  with ``BRepBuilderAPI_GTransform`` (an exact rational B-spline surface).
+  with ``BRepBuilderAPI_GTransform`` (an exact rational B-spline surface);
+* cone: ``BRepPrimAPI_MakeCone`` with radii ``scale[0]`` and ``taper * scale[0]``, height ``2 * scale[2]``;
+* torus: ``BRepPrimAPI_MakeTorus`` with radii ``scale[0]`` and ``tube * scale[0]`` (cones and tori with
+  unequal scales go through the affine map like ellipsoids).
 
 Every other supershape (rounded boxes, free shapes) is ``freeform="bspline"`` (default): one bicubic
 B-spline surface interpolating the supershape on its (θ, φ) grid, periodic in θ and closed at the two
@@ -180,6 +183,10 @@ def primitive_solid(prim: Primitive, *, freeform: str = "bspline", n_theta: int 
         from OCP.BRepPrimAPI import BRepPrimAPI_MakeSphere
 
         return _placed(BRepPrimAPI_MakeSphere(1.0).Solid(), prim, affine=True)  # ellipsoid
+    if kind in ("cone", "torus"):
+        uniform = prim.scale[0] == prim.scale[1] and (kind == "cone" or np.ptp(prim.scale) == 0)
+        scale = prim.scale if uniform else np.ones(3)
+        return _placed(_ANALYTIC[kind](scale, float(prim.shape[0])), prim, affine=not uniform)
     if kind is not None:
         return _placed(_ANALYTIC[kind](prim.scale), prim)
     if freeform == "bspline":
@@ -451,7 +458,22 @@ def _sphere(scale: np.ndarray):
     return BRepPrimAPI_MakeSphere(float(scale[0])).Solid()
 
 
-_ANALYTIC = {"box": _box, "cylinder": _cylinder, "sphere": _sphere}
+def _cone(scale: np.ndarray, taper: float):
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeCone
+    from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
+
+    r, hz = float(scale[0]), float(scale[2])
+    return BRepPrimAPI_MakeCone(gp_Ax2(gp_Pnt(0, 0, -hz), gp_Dir(0, 0, 1)), r, taper * r, 2 * hz).Solid()
+
+
+def _torus(scale: np.ndarray, tube: float):
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeTorus
+
+    big = float(scale[0])
+    return BRepPrimAPI_MakeTorus(big, tube * big).Solid()
+
+
+_ANALYTIC = {"box": _box, "cylinder": _cylinder, "sphere": _sphere, "cone": _cone, "torus": _torus}
 
 
 def _bspline_solid(prim: Primitive, n_theta: int, n_phi: int):

@@ -68,6 +68,12 @@ def _module(pose, scale, shape, args, values):
     if shape == "cube":
         assert "center = true" in args
         return "box", np.array(arg("size"), float) * stretch, pose
+    if shape == "rotate_extrude":  # rotate_extrude() translate([R, 0]) circle(r = r): a torus
+        big = re.search(r"translate\(\[(\w+), 0\]\)", args).group(1)
+        return "torus", np.array([values[big], arg("r")]), pose
+    if shape == "cylinder" and "r1 = " in args:
+        assert "center = true" in args
+        return "cone", np.array([arg("r1"), arg("r2"), arg("h")]), pose
     if shape == "cylinder":
         assert "center = true" in args
         r = arg("r")
@@ -105,6 +111,10 @@ def _primitive(kind, dims, pose):
         return Primitive.from_template("box", t, dims / 2, rot)
     if kind == "cylinder":
         return Primitive.from_template("cylinder", t, [dims[0], dims[1], dims[2] / 2], rot)
+    if kind == "cone":
+        return Primitive(np.array([dims[1] / dims[0]]), t, rot, [dims[0], dims[0], dims[2] / 2], "cone")
+    if kind == "torus":
+        return Primitive(np.array([dims[1] / dims[0]]), t, rot, [dims[0]] * 3, "torus")
     return Primitive.from_template("sphere", t, dims, rot)
 
 
@@ -125,6 +135,26 @@ def test_parses_back_to_the_same_tree(part):
             assert back.kind == "supershape"
         else:
             assert exact_kind(back) == exact_kind(prim) and np.array_equal(back.shape, prim.shape)
+
+
+def test_cones_and_tori_are_parametric():
+    """A countersunk plate with an O-ring groove: the cone is cylinder(r1, r2, h), the torus a rotate_extrude of
+    a circle, and both parse back to the same primitives."""
+    plate = Primitive.box([0, 0, 0], [6, 6, 1])
+    sink = Primitive.cone([0, 0, 0.4], [0, 0, 1], 0.5, 1.1, 0.6, name="countersink")
+    groove = Primitive.torus([0, 0, 0.5], [0, 0, 1], 2.2, 0.2, name="groove")
+    tree = CSGTree.difference(plate, sink, groove).transformed(*POSE)
+    text = scad_program(tree)
+    assert "cylinder(r1 = cone_2_countersink_r1, r2 = cone_2_countersink_r2" in text
+    assert "rotate_extrude() translate([torus_3_groove_R, 0]) circle(r = torus_3_groove_r)" in text
+    assert "polyhedron(" not in text and "3 parametric" in text
+    assert re.search(r"// cone 'countersink' r1=1\.10 r2=0\.50 h=0\.60", text)
+    assert re.search(r"// torus 'groove' R=2\.20 r=0\.20", text)
+    parsed, _ = parse_scad(text)
+    for prim, back in zip(tree.primitives(), parsed.primitives()):
+        assert back.kind == prim.kind
+        _same_pose(prim, back)
+        np.testing.assert_allclose(back.shape, prim.shape, rtol=1e-9)
 
 
 def test_kinds_and_counts(part):
@@ -215,4 +245,22 @@ def test_openscad_renders_the_mesh_volume(tmp_path):
     # measured +0.13 % against the 128 x 64 mesh (whose exponent-100 box is 0.19 % short of the cube; the 32 x 16
     # mesh is 0.66 % short); OpenSCAD 2021.01, 1.2 s
     assert rendered.is_watertight
+    assert rendered.volume == pytest.approx(mesh_of(tree).volume, rel=5e-3)
+
+
+@pytest.mark.skipif(shutil.which("openscad") is None, reason="openscad is not installed")
+def test_openscad_renders_cones_and_tori(tmp_path):
+    """OpenSCAD's render of a plate minus a countersink and a groove has the manifold mesh's volume."""
+    import trimesh
+
+    plate = Primitive.box([0, 0, 0], [6, 6, 1])
+    tree = CSGTree.difference(plate, Primitive.cone([0, 0, 0.4], [0, 0, 1], 0.5, 1.1, 0.6),
+                              Primitive.torus([0, 0, 0.5], [0, 0, 1], 2.2, 0.2)).transformed(*POSE)
+    scad = export_scad(tree, tmp_path / "sink.scad", n_theta=64, n_phi=32)
+    stl = tmp_path / "sink.stl"
+    subprocess.run(["openscad", "-o", str(stl), str(scad)], check=True, capture_output=True, timeout=120)
+    rendered = trimesh.load(stl, force="mesh")
+    # the volume is the check: OpenSCAD's own export of the posed groove leaves a few open edges after trimesh
+    # merges its float32 vertices (unposed it is closed). Measured 34.503 against 34.432 for the 128 x 64 manifold
+    # mesh (+0.21 %; 34.476 at 512 x 256, OpenSCAD at $fn = 128 34.500: the two facetings converge)
     assert rendered.volume == pytest.approx(mesh_of(tree).volume, rel=5e-3)

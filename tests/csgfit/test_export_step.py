@@ -2,7 +2,7 @@
 
 Tolerances (measured on these trees, 128 x 64 meshes):
 
-* STEP volume against the analytic volume: < 1e-6 relative where the tree has one (box, cylinder, sphere,
+* STEP volume against the analytic volume: < 1e-6 relative where the tree has one (box, cylinder, sphere, cone, torus,
   ellipsoid, elliptic cylinder and their booleans are exact; OpenCASCADE's adaptive volume integration errs by
   < 5e-7); the B-spline rounded box against the supershape's exact volume: 1.5e-6.
 * STEP volume against the manifold mesh of the same tree: 0.04 % to 0.20 % (the faceted cylinders and spheres
@@ -69,8 +69,21 @@ def _freeform():
     return CSGTree.difference(body, Primitive.cylinder([0, 0, 0], [0, 0, 1], 0.5, 3)), None
 
 
+def _countersunk():
+    """Disc (radius 2, height 1) minus a cone through it: radius 0.85 at the bottom face, 0.55 at the top."""
+    cone = Primitive.cone([0, 0, 0], [0, 0, 1], 1.0, 0.4, 2.0)
+    tree = CSGTree.difference(Primitive.cylinder([0, 0, 0], [0, 0, 1], 2.0, 1.0), cone)
+    return tree, 4 * math.pi - math.pi / 3 * (0.85 ** 2 + 0.85 * 0.55 + 0.55 ** 2)
+
+
+def _grooved():
+    """4 x 4 x 1 plate minus a torus (R 1.2, r 0.2) centred on its top face: half the torus removed."""
+    ring = Primitive.torus([0, 0, 0.5], [0, 0, 1], 1.2, 0.2)
+    return CSGTree.difference(Primitive.box([0, 0, 0], [4, 4, 1]), ring), 16 - math.pi ** 2 * 1.2 * 0.04
+
+
 TREES = {"plate": _plate, "union": _union, "intersection": _intersection, "elliptic": _elliptic,
-         "freeform": _freeform}
+         "freeform": _freeform, "countersunk": _countersunk, "grooved": _grooved}
 
 
 @pytest.fixture(scope="module", params=sorted(TREES))
@@ -95,6 +108,17 @@ def test_step_volume_and_box_match_mesh_and_exact(case):
         assert check.volume == pytest.approx(exact, rel=1e-6), name
     diag = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]))
     assert np.abs(check.bbox - mesh.bounds).max() < 0.01 * diag, name
+
+
+@pytest.mark.parametrize("prim", [Primitive.cone([1, 2, 3], [0.3, 0.2, 1.0], 1.5, 0.5, 2.0),
+                                  Primitive.cone([0, 0, 0], [1, 0, 0], 1.0, 0.0, 3.0),
+                                  Primitive.torus([1, 0, 0], [0.2, 1.0, 0.1], 3.0, 0.7)], ids=str)
+def test_cones_and_tori_are_exact_solids(prim):
+    """Cones (frustum and sharp) and tori are OpenCASCADE's analytic solids with the exact volume."""
+    check = solid_check(primitive_solid(prim))
+    assert check.ok and check.volume == pytest.approx(prim.volume(), rel=1e-6)
+    mesh = prim.to_trimesh()
+    assert np.abs(check.bbox - mesh.bounds).max() < 0.01 * float(np.linalg.norm(np.ptp(mesh.bounds, axis=0)))
 
 
 def test_step_box_corners_are_exact():
