@@ -3,8 +3,8 @@
 Each round draws many minimal sets per kind at once (second and third points from the same random grid
 cell as the first, at a random cell size, so small features get sampled), scores all hypotheses on a
 subsample of the unassigned points, refits the best few locally (closed-form fits on their inliers) and
-accepts the best valid shape after a robust least-squares refit, direction snapping and a split into
-connected pieces. Further candidates of the same round whose support survives the removal are accepted
+accepts the best valid shape (by MSAC support: inliers weighted by their residual) after a robust
+least-squares refit, direction snapping and a split into connected pieces. Further candidates of the same round whose support survives the removal are accepted
 too. A cylinder is all of a faceted prism's facets at once, so it outscores every single facet plane:
 that is what keeps faceted CAD cylinders whole (CSG_NOTES, lesson 3).
 """
@@ -22,7 +22,8 @@ from csgfit.segmentation.config import SegmentationConfig
 from csgfit.segmentation.fitting import (algebraic_fit, arc_span, cap_spread, cap_spread_threshold,
                                          least_squares_fit, model_direction, snap_direction, with_direction)
 from csgfit.segmentation.shapes import (cone_from_three, cylinder_from_three, cylinder_from_two,
-                                        distances_and_alignment, plane_from_point_normal, sphere_from_two,
+                                        distances, distances_and_alignment, plane_from_point_normal,
+                                        sphere_from_two,
                                         torus_from_lines)
 
 __all__ = ["Detection", "detect_shapes", "absorb_leftovers"]
@@ -303,7 +304,14 @@ class _Detector:
         if len(inl) < self.min_support or not self._covers(kind, model, inl)[0]:
             return None
         prior = {"cone": self.cfg.cone_prior, "torus": self.cfg.torus_prior}.get(kind, 1.0)
-        return _Candidate(prior * len(inl), kind, model, inl)
+        return _Candidate(prior * self._support(kind, model, inl), kind, model, inl)
+
+    def _support(self, kind: str, model: np.ndarray, inl: np.ndarray) -> float:
+        """MSAC support: each inlier counts ``1 - (d / eps)^2`` (Torr & Zisserman), so a shape that only
+        approximates a surface within the band (a sphere or torus across a narrow cone) scores below the
+        shape the points lie on, whose residuals are at the noise level."""
+        d = distances(kind, model[None], self.p[inl])[0] / self.eps
+        return float(np.sum(1.0 - np.minimum(d * d, 1.0)))
 
     def _covers(self, kind: str, model: np.ndarray, idx: np.ndarray) -> tuple[bool, float]:
         """Coverage test: gap-free arc around the axis (cylinders, cones), a cap (spheres)."""
