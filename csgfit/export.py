@@ -18,7 +18,8 @@ from .csg.tree import CSGTree
 from .exceptions import CsgfitError, OutputError, ParameterError
 from .primitives import Primitive
 
-__all__ = ["MESH_FORMATS", "EXACT_EXPONENT", "export_mesh", "export_scad", "export_step", "scad_program", "exact_kind"]
+__all__ = ["MESH_FORMATS", "EXACT_EXPONENT", "export_mesh", "export_scad", "export_step", "scad_program", "exact_kind",
+           "format_length", "format_lengths", "length_decimals", "rotation_text"]
 
 #: Smallest flat-face exponent of a box or cylinder written as the exact solid (:func:`exact_kind`).
 EXACT_EXPONENT = 50.0
@@ -92,7 +93,7 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
     kinds = [exact_kind(p) if parametric else None for p in prims]
     names = [_scad_name(p, k, i) for i, (p, k) in enumerate(zip(prims, kinds), 1)]
     n_exact = sum(k is not None for k in kinds)
-    decimals = _comment_decimals(prims)
+    decimals = length_decimals(prims)
     lines = [f"// csgfit CSG tree: {tree.expression()}",
              f"// {len(prims)} primitive(s): {n_exact} parametric (cube / cylinder / sphere / cone / torus), "
              f"{len(prims) - n_exact} polyhedron (supershape meshed at {n_theta} x {n_phi}); "
@@ -180,14 +181,14 @@ def _scad_module(prim: Primitive, kind: str | None, name: str, decimals: int, n_
                  n_phi: int) -> list[str]:
     """Comment, variables and the one-line module of a primitive."""
     sx, sy, sz = (float(v) for v in prim.scale)
-    where = f"at ({_dims(prim.translation, decimals, ', ')}){_rotation_text(prim.rotation)}"
+    where = f"at ({format_lengths(prim.translation, decimals, ', ')}){rotation_text(prim.rotation)}"
     label = f" {prim.name!r}" if prim.name else ""
     if kind is None:
         verts, faces = prim.to_mesh(n_theta, n_phi, local=True)
         points = ", ".join(_scad_vec(v) for v in verts)
         tris = ", ".join("[%d, %d, %d]" % (f[0], f[2], f[1]) for f in faces)  # reversed: clockwise from outside
         shape = ", ".join(_scad_num(v) for v in prim.shape)
-        return [f"// {prim.kind}{label} half-extents {_dims(prim.scale, decimals, ' x ')} {where}",
+        return [f"// {prim.kind}{label} half-extents {format_lengths(prim.scale, decimals, ' x ')} {where}",
                 f"// supershape [m, n1, n2, n3, M, N1, N2, N3, a, b] = [{shape}]",
                 f"{name}_pose = {_scad_matrix(prim, scaled=True)};",
                 f"module {name}() multmatrix({name}_pose) polyhedron(points = [{points}], "
@@ -195,41 +196,41 @@ def _scad_module(prim: Primitive, kind: str | None, name: str, decimals: int, n_
     head = [f"{name}_pose = {_scad_matrix(prim, scaled=False)};"]
     if kind == "box":
         size = 2.0 * prim.scale
-        return [f"// box{label} {_dims(size, decimals, ' x ')} {where}",
+        return [f"// box{label} {format_lengths(size, decimals, ' x ')} {where}",
                 f"{name}_size = {_scad_vec(size)};", *head,
                 f"module {name}() multmatrix({name}_pose) cube(size = {name}_size, center = true);"]
     if kind == "cylinder":
-        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        axis = format_lengths(prim.matrix[:, 2], 3, ", ")
         h = f"{name}_h = {_scad_num(2.0 * sz)};"
         if sx == sy:
-            return [f"// cylinder{label} r={_dim(sx, decimals)} h={_dim(2 * sz, decimals)} {where}, "
+            return [f"// cylinder{label} r={format_length(sx, decimals)} h={format_length(2 * sz, decimals)} {where}, "
                     f"axis ({axis})", f"{name}_r = {_scad_num(sx)};", h, *head,
                     f"module {name}() multmatrix({name}_pose) cylinder(r = {name}_r, h = {name}_h, center = true);"]
-        return [f"// elliptic cylinder{label} rx={_dim(sx, decimals)} ry={_dim(sy, decimals)} "
-                f"h={_dim(2 * sz, decimals)} {where}, axis ({axis})",
+        return [f"// elliptic cylinder{label} rx={format_length(sx, decimals)} ry={format_length(sy, decimals)} "
+                f"h={format_length(2 * sz, decimals)} {where}, axis ({axis})",
                 f"{name}_radii = {_scad_vec([sx, sy])};", h, *head,
                 f"module {name}() multmatrix({name}_pose) scale([{name}_radii[0], {name}_radii[1], 1]) "
                 f"cylinder(r = 1, h = {name}_h, center = true);"]
     if kind == "cone":
-        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        axis = format_lengths(prim.matrix[:, 2], 3, ", ")
         r1, r2, h = sx, sx * float(prim.shape[0]), 2.0 * sz
         radii = [f"{name}_r1 = {_scad_num(r1)};", f"{name}_r2 = {_scad_num(r2)};", f"{name}_h = {_scad_num(h)};"]
         fix = "" if sx == sy else f"scale([1, {_scad_num(sy / sx)}, 1]) "
-        return [f"// cone{label} r1={_dim(r1, decimals)} r2={_dim(r2, decimals)} h={_dim(h, decimals)} {where}, "
+        return [f"// cone{label} r1={format_length(r1, decimals)} r2={format_length(r2, decimals)} h={format_length(h, decimals)} {where}, "
                 f"axis ({axis}) toward r2", *radii, *head,
                 f"module {name}() multmatrix({name}_pose) {fix}cylinder(r1 = {name}_r1, r2 = {name}_r2, "
                 f"h = {name}_h, center = true);"]
     if kind == "torus":
-        axis = _dims(prim.matrix[:, 2], 3, ", ")
+        axis = format_lengths(prim.matrix[:, 2], 3, ", ")
         big, small = float(np.mean(prim.scale)), float(np.mean(prim.scale)) * float(prim.shape[0])
-        return [f"// torus{label} R={_dim(big, decimals)} r={_dim(small, decimals)} {where}, axis ({axis})",
+        return [f"// torus{label} R={format_length(big, decimals)} r={format_length(small, decimals)} {where}, axis ({axis})",
                 f"{name}_R = {_scad_num(big)};", f"{name}_r = {_scad_num(small)};", *head,
                 f"module {name}() multmatrix({name}_pose) rotate_extrude() translate([{name}_R, 0]) "
                 f"circle(r = {name}_r);"]
     if sx == sy == sz:
-        return [f"// sphere{label} r={_dim(sx, decimals)} {where}", f"{name}_r = {_scad_num(sx)};", *head,
+        return [f"// sphere{label} r={format_length(sx, decimals)} {where}", f"{name}_r = {_scad_num(sx)};", *head,
                 f"module {name}() multmatrix({name}_pose) sphere(r = {name}_r);"]
-    return [f"// ellipsoid{label} radii {_dims(prim.scale, decimals, ' x ')} {where}",
+    return [f"// ellipsoid{label} radii {format_lengths(prim.scale, decimals, ' x ')} {where}",
             f"{name}_radii = {_scad_vec(prim.scale)};", *head,
             f"module {name}() multmatrix({name}_pose) scale({name}_radii) sphere(r = 1);"]
 
@@ -241,29 +242,31 @@ def _scad_matrix(prim: Primitive, *, scaled: bool) -> str:
     return "[" + ", ".join(_scad_vec(r) for r in affine) + "]"
 
 
-def _rotation_text(q: np.ndarray) -> str:
+def rotation_text(q: np.ndarray) -> str:
     """``, rotated 30.0 deg about (0.000, 0.000, 1.000)`` of a unit quaternion (w, x, y, z); "" for none."""
     w, xyz = float(q[0]), np.asarray(q[1:], dtype=np.float64)
     sin_half = float(np.linalg.norm(xyz))
     angle = float(np.degrees(2.0 * np.arctan2(sin_half, w)))
     if sin_half < 1e-12 or abs(angle) < 0.05:
         return ""
-    return f", rotated {angle:.1f} deg about ({_dims(xyz / sin_half, 3, ', ')})"
+    return f", rotated {angle:.1f} deg about ({format_lengths(xyz / sin_half, 3, ', ')})"
 
 
-def _comment_decimals(prims: list[Primitive]) -> int:
+def length_decimals(prims: list[Primitive]) -> int:
     """Decimals of the dimensions in comments: three significant digits of the tree's size, at least two."""
     size = max(float(np.max(p.scale)) for p in prims) * 2.0
     return int(np.clip(2 - np.floor(np.log10(size)), 2, 8)) if size > 0 else 2
 
 
-def _dim(x: float, decimals: int) -> str:
+def format_length(x: float, decimals: int) -> str:
+    """``x`` with ``decimals`` decimals, never "-0.00" (the dimension texts of the SCAD comments and the report)."""
     text = f"{float(x):.{decimals}f}"
     return text.lstrip("-") if float(text) == 0.0 else text
 
 
-def _dims(v, decimals: int, sep: str) -> str:
-    return sep.join(_dim(x, decimals) for x in v)
+def format_lengths(v, decimals: int, sep: str) -> str:
+    """:func:`format_length` of every value, joined by ``sep``."""
+    return sep.join(format_length(x, decimals) for x in v)
 
 
 def _scad_vec(v) -> str:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._atomic import atomic_write_text
 from .exceptions import OutputError
-from .export import _comment_decimals, _dim, _dims, _rotation_text, exact_kind
+from .export import length_decimals, format_length, format_lengths, rotation_text, exact_kind
 
 __all__ = ["REPORT_EXTENSIONS", "write_report", "report_html", "dimensions"]
 
@@ -91,7 +91,7 @@ def report_html(fit, *, units: str | None = None, warnings: Iterable[str] = (), 
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
              f"<title>csgfit report: {_e(name)}</title>\n<style>\n{_STYLE}\n</style>\n</head>\n<body>\n"
              f"<h1>csgfit report: {_e(name)}</h1>"]
-    size = "-" if fit.input.bbox is None else _dims(np.subtract(*fit.input.bbox[::-1]), 3, " x ")
+    size = "-" if fit.input.bbox is None else format_lengths(np.subtract(*fit.input.bbox[::-1]), 3, " x ")
     facts = [("input", name), ("points", str(fit.input.n_points)), ("units", units or "unknown (the scan's own)"),
              ("bounding box", size), ("csgfit", csgfit_version()),
              ("pipeline", str(getattr(fit.pipeline, "name", fit.pipeline))), ("seed", str(fit.seed))]
@@ -132,23 +132,23 @@ def dimensions(prim, decimals: int = 3) -> str:
     s = np.asarray(prim.scale, dtype=np.float64)
     kind = _solid(prim)
     if kind == "box":
-        return "edges " + _dims(2.0 * s, decimals, " x ")
+        return "edges " + format_lengths(2.0 * s, decimals, " x ")
     if kind == "cylinder":
-        d = f"⌀ {_dim(2 * s[0], decimals)}" if s[0] == s[1] else f"⌀ {_dims(2 * s[:2], decimals, ' x ')}"
-        return f"{d}, height {_dim(2 * s[2], decimals)}"
+        d = f"⌀ {format_length(2 * s[0], decimals)}" if s[0] == s[1] else f"⌀ {format_lengths(2 * s[:2], decimals, ' x ')}"
+        return f"{d}, height {format_length(2 * s[2], decimals)}"
     if kind == "sphere":
-        return f"⌀ {_dim(2 * s[0], decimals)}" if s[0] == s[1] == s[2] else "⌀ " + _dims(2 * s, decimals, " x ")
+        return f"⌀ {format_length(2 * s[0], decimals)}" if s[0] == s[1] == s[2] else "⌀ " + format_lengths(2 * s, decimals, " x ")
     if kind == "cone":
         d = prim.dimensions()
-        return (f"⌀ bottom {_dim(2 * d['radius_bottom'], decimals)}, top {_dim(2 * d['radius_top'], decimals)}, "
-                f"height {_dim(d['height'], decimals)}")
+        return (f"⌀ bottom {format_length(2 * d['radius_bottom'], decimals)}, top {format_length(2 * d['radius_top'], decimals)}, "
+                f"height {format_length(d['height'], decimals)}")
     if kind == "torus":
         d = prim.dimensions()
-        return f"major radius {_dim(d['major_radius'], decimals)}, minor radius {_dim(d['minor_radius'], decimals)}"
+        return f"major radius {format_length(d['major_radius'], decimals)}, minor radius {format_length(d['minor_radius'], decimals)}"
     p = [f"{float(v):.3g}" for v in prim.shape]
     params = (f"m {p[0]}, n {'/'.join(p[1:4])}, M {p[4]}, N {'/'.join(p[5:8])}, a {p[8]}, b {p[9]}"
               if len(p) == 10 else "params " + ", ".join(p))
-    return f"half-extents {_dims(s, decimals, ' x ')}; {params}"
+    return f"half-extents {format_lengths(s, decimals, ' x ')}; {params}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -189,7 +189,7 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
 
 
 def _tree_table(tree, units: str | None) -> str:
-    decimals = _comment_decimals(tree.primitives())
+    decimals = length_decimals(tree.primitives())
     rows: list[list[str]] = []
 
     def visit(node: int, depth: int) -> None:
@@ -207,11 +207,11 @@ def _tree_table(tree, units: str | None) -> str:
         kind = _solid(prim) or prim.kind
         label = kind if kind == prim.kind else f"{kind} ({prim.kind})"
         label += f" {prim.name!r}" if prim.name else ""
-        pose = f"centre ({_dims(prim.translation, decimals, ', ')})"
+        pose = f"centre ({format_lengths(prim.translation, decimals, ', ')})"
         if kind in _AXIAL:
-            pose += f", axis ({_dims(prim.matrix[:, 2], 3, ', ')})"
+            pose += f", axis ({format_lengths(prim.matrix[:, 2], 3, ', ')})"
         elif kind != "sphere":
-            pose += _rotation_text(prim.rotation)
+            pose += rotation_text(prim.rotation)
         fit = ["-"] * 3 if stats is None else [str(stats.points), _num(stats.rmse), _num(stats.coverage)]
         rows.append([f"<span style=\"{pad}\">{_e(label)}</span>", _e(dimensions(prim, decimals)), _e(pose),
                      *map(_e, fit)])
