@@ -94,7 +94,7 @@ def _fit_figure(points, mesh, views: int, max_points: int, seed: int, title: str
         ax3 = fig.add_subplot(2, views, views + i + 1, projection="3d")
         scatter = ax3.scatter(shown[:, 0], shown[:, 1], shown[:, 2], s=4.0, c=colours, marker=".", linewidths=0,
                               depthshade=False)
-        _frame_axes(ax3, lo, hi, azim)
+        _frame_axes(ax3, lo, hi, azim, dark=True)
         if i == 0:
             ax3.set_title("scan: deviation from the fit", fontsize=8, loc="left")
     if scatter is not None:
@@ -192,7 +192,9 @@ def _bounds(clouds) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(0), pts.max(0)
 
 
-def _frame_axes(ax, lo, hi, azim: float) -> None:
+def _frame_axes(ax, lo, hi, azim: float, dark: bool = False) -> None:
+    """Equal axes around [lo, hi] seen from ``azim``; ``dark`` panes for the deviation colours, whose
+    near-zero white would vanish on white."""
     centre, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 1e-12)
     for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
         setter(c - half, c + half)
@@ -200,7 +202,11 @@ def _frame_axes(ax, lo, hi, azim: float) -> None:
     ax.view_init(elev=_ELEVATION, azim=azim)
     ax.tick_params(labelsize=5, pad=0)
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.pane.set_alpha(0.0)
+        if dark:
+            axis.pane.set_facecolor((0.32, 0.32, 0.34, 1.0))
+            axis._axinfo["grid"]["color"] = (0.5, 0.5, 0.5, 0.6)
+        else:
+            axis.pane.set_alpha(0.0)
 
 
 def _save(fig, path) -> Path:
