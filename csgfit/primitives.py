@@ -340,7 +340,8 @@ class Primitive:
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:
         """tree.json leaf: ``{"type", "name", "params": {m: .., ...}, "pose": {translation, quaternion, scale}}``
-        (cones: ``params {"taper"}``, tori: ``{"tube"}``)."""
+        (cones: ``params {"taper"}``, tori: ``{"tube"}``), with the informational ``dims`` (exact kinds) and
+        ``description`` (:func:`csgfit.describe.describe`), which :meth:`from_dict` ignores."""
         names = (revolved.PARAM[self.kind],) if self.kind in revolved.REVOLVED_KINDS else PARAM_NAMES
         out: dict[str, Any] = {
             "type": self.kind,
@@ -351,6 +352,9 @@ class Primitive:
         }
         if self.kind in _DIMENSIONED_KINDS:
             out["dims"] = self.dimensions()
+        from .describe import describe
+
+        out["description"] = describe(self)
         if self.name:
             out["name"] = self.name
         return out

@@ -156,7 +156,8 @@ def test_dict_round_trip_is_exact():
     rng = np.random.default_rng(5)
     p = dataclasses.replace(_random_prim(rng, "rounded_box"), name="r1")
     d = json.loads(json.dumps(p.to_dict()))
-    assert set(d) == {"type", "name", "params", "pose"}
+    assert set(d) == {"type", "name", "params", "pose", "description"}  # rounded boxes have no "dims"
+    assert d["description"].startswith("rounded rectangular block with rounded edges, 4 sides")
     assert list(d["params"]) == ["m", "n1", "n2", "n3", "M", "N1", "N2", "N3", "a", "b"]
     q = Primitive.from_dict(d)
     assert q == p and hash(q) == hash(p)
@@ -196,3 +197,19 @@ def test_invalid_constructor_values():
         Primitive.sphere([0, 0, 0], -1)
     with pytest.raises(ParameterError):
         Primitive.box([0, 0, 0], [1, 1, 1], rotation=np.diag([1.0, 1.0, -1.0]))
+
+
+@pytest.mark.parametrize("shape, scale, text", [
+    ([6, 1000, 400, 400, 4, 100, 100, 100, 1, 1], [17, 17, 6],
+     "hexagonal prism, 6 sides, across-flats 34.0, across-corners 39.0, height 12.0"),
+    ([5, 2, 7, 7, 4, 100, 100, 100, 1, 1], [10, 10, 3], "star prism, 5 points, outer diameter 47.6, inner 20.0"),
+    ([4, 6, 6, 6, 4, 100, 100, 100, 1, 1], [30, 20, 2], "rounded rectangular prism, 4 sides, across-flats 50.0"),
+    ([4, 2, 2, 2, 4, 2, 2, 2, 1, 1], [3, 3, 2], "ellipsoid, diameters 6.00 x 6.00 x 4.00"),
+])
+def test_description_reads_the_shape_from_its_curves(shape, scale, text):
+    from csgfit.describe import describe
+
+    prim = Primitive(np.array(shape, float), [0, 0, 0], None, scale, "supershape")
+    assert describe(prim).startswith(text)
+    assert describe(Primitive.cone([0, 0, 0], [0, 0, 1], 4, 8, 4), "mm") == \
+        "cone, diameters 16.0 and 8.00 mm, height 4.00 mm, half angle 45.0 deg"
