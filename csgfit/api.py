@@ -29,7 +29,8 @@ class CSGFit:
         ``cd`` (symmetric mean distance to the scan / scan diagonal), ``coverage`` (fraction of scan points
         within ``coverage_frac`` x diagonal of the surface), ``n_prims``, ``valid`` (non-empty watertight
         manifold), ``fallback`` (False, or "convex_hull" when no tree could be built), ``label_error``,
-        ``n_candidates``.
+        ``n_candidates``, ``snaps`` (design-intent snaps kept) and ``design_intent`` (every snap with its cost,
+        the grid and sigma: :meth:`csgfit.snap.SnapResult.report`; None when snapping is off).
     timings : dict
         Seconds per stage (preprocess, segmentation, fit, assemble) and in total.
     pipeline : pipelines.PipelineConfig
@@ -207,6 +208,7 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "cd_hull": None if check is None else check.hull_cd,
         "reach": None if check is None else check.reach,
         "retried": retried, "verdict": verdict(check, coverage, fallback),
+        "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
     }
 
 
@@ -245,7 +247,7 @@ def _guarded(chain, out, seed: int):
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
-               "cd_scan": chamfer_to_scan(mesh, P) / diag, "label_error": None}
+               "cd_scan": chamfer_to_scan(mesh, P) / diag, "label_error": None, "snaps": 0, "design_intent": None}
     why = (f"explained the scan worse than its convex hull (scan distance {check.fit_cd:.4f} vs "
            f"{check.hull_cd:.4f} of the diagonal)" if check.worse_than_hull else
            f"reached {check.reach:.2f} of the diagonal past the scan")

@@ -182,11 +182,14 @@ def fit_command(
     quiet: bool = typer.Option(False, "-q", "--quiet", help="print errors only"),
     strict: bool = typer.Option(False, "--strict", help="exit 9 when the result is a fallback (e.g. the convex "
                                 "hull), not a fitted tree"),
+    snap: Optional[bool] = typer.Option(None, "--snap/--no-snap", help="design intent: parallel / coaxial axes, "
+                                        "equal radii, dimensions on a grid, each only where it costs less than "
+                                        "the scan's noise (default: the pipeline's assemble.snap, on)"),
 ) -> None:
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG / HTML report outputs)."""
     run = _run_of(ctx, verbose)
     _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
-                             strict, step, report, report_timings))
+                             strict, step, report, report_timings, snap=snap))
 
 
 @app.command("mesh")
@@ -335,7 +338,7 @@ def _invoke(args: list[str], run: _Run) -> int:
 # commands
 # ------------------------------------------------------------------------------------------------
 def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None,
-         report=None, report_timings=False):
+         report=None, report_timings=False, snap=None):
     import warnings
 
     from ._atomic import check_output_path
@@ -380,7 +383,8 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", FitWarning)
-        fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress)
+        fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress,
+                             **({} if snap is None else {"assemble.snap": snap}))
     for w in caught:  # anything else goes back to Python's own handling
         if issubclass(w.category, FitWarning):
             _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)

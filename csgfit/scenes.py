@@ -167,7 +167,8 @@ SCENE_PRIMITIVES: dict[str, tuple[int, int]] = {
 # public API
 
 
-def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int = 128, n_phi: int = 64) -> Scene:
+def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int = 128, n_phi: int = 64,
+               grid: float = 0.0) -> Scene:
     """Build one part of template ``kind`` from ``seed``.
 
     Parameters
@@ -180,11 +181,20 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
         part's own axis-aligned frame).
     n_theta, n_phi : int
         Mesh grid of the primitives for ``Scene.mesh``.
+    grid : float
+        > 0: a part drawn on a designer's grid (mm): diameters, edges, lengths and the positions of faces and
+        centres rounded to it (:func:`csgfit.snap.design_grid`), before the pose. 0 (default): as drawn.
     """
     if kind not in _TEMPLATES:
         raise ParameterError(f"unknown scene kind {kind!r}; expected one of {', '.join(SCENE_KINDS)}")
     rng = np.random.default_rng([int(seed), SCENE_KINDS.index(kind)])
     tree = _TEMPLATES[kind](rng)
+    if grid < 0 or not np.isfinite(grid):
+        raise ParameterError(f"scene grid must be a length >= 0 (0: off), got {grid!r}")
+    if grid > 0:
+        from .snap import design_grid
+
+        tree = design_grid(tree, grid)
     if random_pose:
         from scipy.spatial.transform import Rotation
 
@@ -194,10 +204,11 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
     return Scene(f"{kind}_s{int(seed):06d}", tree, mesh, kind, int(seed))
 
 
-def random_scene(seed: int, *, random_pose: bool = False, n_theta: int = 128, n_phi: int = 64) -> Scene:
+def random_scene(seed: int, *, random_pose: bool = False, n_theta: int = 128, n_phi: int = 64,
+                 grid: float = 0.0) -> Scene:
     """A part of a template drawn from ``seed`` (see :func:`make_scene`)."""
     kind = SCENE_KINDS[int(np.random.default_rng(seed).integers(len(SCENE_KINDS)))]
-    return make_scene(kind, seed, random_pose=random_pose, n_theta=n_theta, n_phi=n_phi)
+    return make_scene(kind, seed, random_pose=random_pose, n_theta=n_theta, n_phi=n_phi, grid=grid)
 
 
 def scan_scene(scene: "Scene | object", n_points: int = 20000, seed: int = 0, noise: float = 0.0,

@@ -284,4 +284,10 @@ def _assemble(data: Fitted, settings, output: OutputConfig, seed: int) -> Assemb
     seg = data.segmentation
     res = build_tree(seg.points, seg.normals, seg.segments, free=free, noise_sigma=data.pre.noise_sigma,
                      spacing=data.pre.spacing, config=cfg, seed=seed)
+    if cfg.snap:  # design intent (csgfit.snap): a step of the assembly, so the guard judges the snapped tree
+        from .snap import SnapConfig, snap_build
+
+        res = snap_build(res, seg.points, noise_sigma=data.pre.noise_sigma, spacing=data.pre.spacing,
+                         config=SnapConfig(cfg.snap_angle_deg, cfg.snap_grid, cfg.snap_cost_frac),
+                         mesh_resolution=cfg.mesh_resolution, cd_samples=cfg.cd_samples, seed=seed)
     return Assembled(data.pre, seg, data.fits, res)

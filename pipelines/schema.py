@@ -79,6 +79,18 @@ _COMMON_PRE = {
     "normal_k": _int(30, 3, 200, "neighbours for normal estimation (existing normals are kept)"),
 }
 
+#: Design intent (csgfit.snap), a step of both assembly stages; sigma: the scan's noise (the estimate, or the
+#: points' robust scatter about the tree when larger).
+_SNAP = {
+    "snap": _bool(True, "snap axes parallel / perpendicular / coaxial, equal radii equal and dimensions to the "
+                  "grid, each only when it costs less than the noise"),
+    "snap_angle_deg": _float(2.0, 0.0, 20.0, "axes within this angle become parallel / perpendicular"),
+    "snap_grid": _float(_AUTO, 1e-9, 1e9, "rounding step of dimensions and positions (scan units); auto = the "
+                        "largest of 1 and 5 x 10^k not above sigma / 2", auto=True),
+    "snap_cost_frac": _float(0.5, 0.0, 10.0, "a snap may raise the RMS distance of a primitive's points by at "
+                             "most this fraction of sigma"),
+}
+
 STAGES: dict[str, dict[str, dict[str, Param]]] = {
     "preprocess": {
         "open3d_voxel": {
@@ -133,6 +145,7 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
             "size_penalty": _float(0.001, 0.0, 1.0, "objective cost per primitive"),
             "min_gain": _float(0.0, 0.0, 1.0, "a search step counts as progress only when it lowers the "
                                "objective by more than this fraction of the surface samples' weight"),
+            **_SNAP,
         },
         "beam_labelled": {
             "epsilon_frac": _float(_AUTO, 1e-5, 0.2, "as greedy_labelled", auto=True),
@@ -142,6 +155,7 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
             "min_gain": _float(0.0, 0.0, 1.0, "as greedy_labelled"),
             "beam_width": _int(4, 1, 64, "trees kept per search step"),
             "split_components": _bool(True, "search each connected part of the overlap graph alone"),
+            **_SNAP,
         },
     },
 }

@@ -43,7 +43,8 @@ class BuildConfig:
     sample offset as a fraction of the diagonal ("auto": adaptive); n_volume_samples: labelled volume
     samples; split_components: search each part of the candidates' overlap graph alone;
     mesh_resolution: the output section's grid; cd_trials: primitives tried for removal under the Chamfer
-    check (0: off); cell_frames: frames that also get cell-decomposition boxes.
+    check (0: off); cell_frames: frames that also get cell-decomposition boxes; snap, snap_angle_deg,
+    snap_grid, snap_cost_frac: design intent after the build (:mod:`csgfit.snap`, applied by the stage).
     """
 
     epsilon_frac: float | str = _D["epsilon_frac"]
@@ -53,6 +54,10 @@ class BuildConfig:
     min_gain: float = _D["min_gain"]
     beam_width: int = _D["beam_width"]
     split_components: bool = _D["split_components"]
+    snap: bool = _D["snap"]
+    snap_angle_deg: float = _D["snap_angle_deg"]
+    snap_grid: float | str = _D["snap_grid"]
+    snap_cost_frac: float = _D["snap_cost_frac"]
     mesh_resolution: tuple = tuple(defaults("output")["mesh_resolution"])
     # builder constants (not pipeline settings)
     intersection: bool = True

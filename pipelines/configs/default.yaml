@@ -46,6 +46,10 @@ assemble:
   size_penalty: 0.001       # objective cost per primitive (fewer primitives at equal fit)
   min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
                             # surface samples' weight); 0: any gain
+  snap: true                # design intent: parallel / coaxial axes, equal radii, dimensions on the grid
+  snap_angle_deg: 2.0       # axes within 2 degrees become exactly parallel / perpendicular
+  snap_grid: auto           # rounding step (scan units); auto = largest 1 or 5 x 10^k <= noise sigma / 2
+  snap_cost_frac: 0.5       # a snap may raise a primitive's RMS distance by at most 0.5 sigma
 
 output:
   mesh_resolution: [128, 64]   # [n_theta, n_phi] per primitive; n_theta % 8 == 0, n_phi % 4 == 0
