@@ -1,20 +1,19 @@
 """Design intent: snap a fitted CSG tree to the exact relations and round dimensions a designer drew.
 
 Fitted primitives carry the scan's noise (a 10 mm hole fits as 9.9974 mm). :func:`snap_tree` proposes, in turn:
+(1) axes: boxes and free shapes whose frames agree within ``angle_deg`` share one frame (the scan's x, y, z when
+that close); a cylinder axis within the angle of a frame axis, of the scan's axes or of an earlier cylinder's
+becomes exactly that axis, one within the angle of perpendicular to them exactly so; (2) coaxial: parallel
+cylinders whose axes lie within 3 sigma (and a quarter of the smaller radius) share one; (3) equal radii:
+cylinder and sphere radii within sigma (and 2 %) of each other take their point-weighted mean; (4) grid:
+diameters, box edges and cylinder lengths, and along the scan's x, y, z the lower face of a box or cylinder, a
+cylinder's centre across its axis and a sphere's centre.
 
-1. axes: boxes and free shapes whose frames agree within ``angle_deg`` share one frame (the scan's x, y, z when
-   that close to them); a cylinder axis within the angle of a frame axis, of the scan's axes or of an earlier
-   cylinder's axis becomes exactly that axis, one within the angle of perpendicular to them exactly so;
-2. coaxial: parallel cylinders whose axes lie within 3 sigma (and a quarter of the smaller radius) share one;
-3. equal radii: cylinder and sphere radii within sigma (and 2 %) of each other take their point-weighted mean;
-4. grid: diameters, box edges and cylinder lengths round to the grid; along the scan's x, y, z also the lower
-   face of a box or cylinder, a cylinder's centre across its axis and a sphere's centre.
-
-Each is kept only when it costs less than the scan's noise. The scan points within ``max(3 sigma, spacing)`` of
-the tree's surface belong to the primitive whose surface they lie on (the CSG combination of exact signed
-distances); a snap is refused when the RMS distance to the tree of any primitive's points would end more than
-``cost_frac * sigma`` above its value before snapping (all snaps of a primitive together cost at most that).
-:func:`snap_build` also requires a valid solid whose scan CD rose by at most :data:`CD_SLACK`.
+Each is kept only when it costs less than the scan's noise: the scan points within ``max(3 sigma, spacing)`` of
+the tree belong to the primitive whose surface they lie on (CSG combination of exact signed distances), and a
+snap is refused when the RMS distance to the tree of any primitive's points would end more than
+``cost_frac * sigma`` above its value before snapping. :func:`snap_build` also requires a valid solid whose
+scan CD rose by at most :data:`CD_SLACK`.
 
 ``sigma`` is the scan's noise: the larger of the preprocessing estimate and the points' robust scatter about the
 unsnapped tree (1.4826 x their median distance to it; what a clean scan shows of the fit), at least 1e-6 x the
@@ -367,7 +366,8 @@ def _with_radius(prim: Primitive, r: float) -> Primitive:
     return replace(prim, scale=[r, r, r] if prim.kind == "sphere" else [r, r, prim.scale[2]])
 
 
-def _edge(k: int) -> Callable:
+def _edge(k: int, name: str = "edge") -> Callable:
+    """The extent along local axis ``k`` onto the grid (named after the scan's axis it lies on, if any)."""
     def step(prim, g):
         e = 2.0 * prim.scale[k]
         if g.on(e):
@@ -375,7 +375,7 @@ def _edge(k: int) -> Callable:
         s = prim.scale.copy()
         s[k] = max(g.round(e), g.step) / 2.0
         j = _world_axis(prim.matrix[:, k])
-        return (f"edge {_XYZ[j] if j is not None else 'local ' + _XYZ[k]} {g.text(e)} -> {g.text(2 * s[k])}",
+        return (f"{name} {_XYZ[j] if j is not None else 'local ' + _XYZ[k]} {g.text(e)} -> {g.text(2 * s[k])}",
                 replace(prim, scale=s))
     return step
 
@@ -423,7 +423,8 @@ class _Rule:
 _RULES: dict[str, _Rule] = {
     "box": _Rule(lambda p, x: _extent_sdf(np.abs(_local(p, x)) - p.scale), frame=True,
                  grid=tuple(f(k) for f in (_edge, _lower_face) for k in range(3))),
-    "cylinder": _Rule(_cylinder_sdf, axis=True, radius=True, grid=(_diameter, _edge(2), _lower_face(2), _centre)),
+    "cylinder": _Rule(_cylinder_sdf, axis=True, radius=True,
+                      grid=(_diameter, _edge(2, "length"), _lower_face(2), _centre)),
     "sphere": _Rule(lambda p, x: np.linalg.norm(_local(p, x), axis=1) - _radius(p), radius=True,
                     grid=(_diameter, _centre)),
     "rounded_box": _Rule(lambda p, x: -p.surface_distance_approx(x), frame=True),
@@ -517,5 +518,6 @@ def _coincident(tree, mesh) -> list:
     uniq, counts = np.unique(v, axis=0, return_counts=True)
     dup = uniq[counts > 1]
     scale = float(np.linalg.norm(np.ptp(v, axis=0))) if len(v) else 1.0
-    hit = [k for k, p in enumerate(tree.primitives()) if len(dup) and np.any(np.abs(_rule(p).sdf(p, dup)) < 1e-6 * scale)]
+    hit = [k for k, p in enumerate(tree.primitives())
+           if len(dup) and np.any(np.abs(_rule(p).sdf(p, dup)) < 1e-6 * scale)]
     return hit or list(range(tree.n_primitives))
