@@ -92,6 +92,9 @@ def describe(prim, units: str = "") -> str:
             return f"ellipsoid, diameters {num(2 * sx)} x {num(2 * sy)} x {num(2 * sz)}{u}"
         return f"round {body}, diameter {num(2 * scale * r_max)}{u}, {height}"
     flats, corners = num(2 * scale * r_min), num(2 * scale * r_max)
+    if abs(sx - sy) > 1e-3 * max(sx, sy):  # stretched: the two sizes across the flats / corners
+        flats = f"{num(2 * sx * r_min)} x {num(2 * sy * r_min)}"
+        corners = f"{num(2 * sx * r_max)} x {num(2 * sy * r_max)}"
     if kind in ("polygon", "rounded polygon"):
         name = _POLYGON_NAMES.get(count, f"{count}-sided")
         if count == 4 and abs(sx - sy) > 1e-3 * max(sx, sy):

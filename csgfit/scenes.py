@@ -174,7 +174,9 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
     Parameters
     ----------
     kind : str
-        One of :data:`SCENE_KINDS`.
+        One of :data:`SCENE_KINDS`, or of :data:`csgfit.freeform_parts.FREEFORM_KINDS` (parts whose body is one
+        free-form supershape: polygon prisms, star knobs, gear-like discs, rounded plates, rounded blocks,
+        domes).
     seed : int
     random_pose : bool
         Apply a random rotation and a translation of up to 50 mm to the whole part (default: the
@@ -185,10 +187,16 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
         > 0: a part drawn on a designer's grid (mm): diameters, edges, lengths and the positions of faces and
         centres rounded to it (:func:`csgfit.snap.design_grid`), before the pose. 0 (default): as drawn.
     """
-    if kind not in _TEMPLATES:
-        raise ParameterError(f"unknown scene kind {kind!r}; expected one of {', '.join(SCENE_KINDS)}")
-    rng = np.random.default_rng([int(seed), SCENE_KINDS.index(kind)])
-    tree = _TEMPLATES[kind](rng)
+    from .freeform_parts import FREEFORM_KINDS, FREEFORM_TEMPLATES
+
+    if kind not in _TEMPLATES and kind not in FREEFORM_TEMPLATES:
+        raise ParameterError(f"unknown scene kind {kind!r}; expected one of {', '.join(SCENE_KINDS + FREEFORM_KINDS)}")
+    if kind in _TEMPLATES:
+        rng = np.random.default_rng([int(seed), SCENE_KINDS.index(kind)])
+        tree = _TEMPLATES[kind](rng)
+    else:  # free-form bodies (csgfit.freeform_parts): a stream of their own
+        rng = np.random.default_rng([int(seed), 100 + FREEFORM_KINDS.index(kind)])
+        tree = FREEFORM_TEMPLATES[kind](rng)
     if grid < 0 or not np.isfinite(grid):
         raise ParameterError(f"scene grid must be a length >= 0 (0: off), got {grid!r}")
     if grid > 0:

@@ -203,7 +203,7 @@ def test_invalid_constructor_values():
     ([6, 1000, 400, 400, 4, 100, 100, 100, 1, 1], [17, 17, 6],
      "hexagonal prism, 6 sides, across-flats 34.0, across-corners 39.0, height 12.0"),
     ([5, 2, 7, 7, 4, 100, 100, 100, 1, 1], [10, 10, 3], "star prism, 5 points, outer diameter 47.6, inner 20.0"),
-    ([4, 6, 6, 6, 4, 100, 100, 100, 1, 1], [30, 20, 2], "rounded rectangular prism, 4 sides, across-flats 50.0"),
+    ([4, 6, 6, 6, 4, 100, 100, 100, 1, 1], [30, 20, 2], "rounded rectangular prism, 4 sides, across-flats 60.0 x 40.0"),
     ([4, 2, 2, 2, 4, 2, 2, 2, 1, 1], [3, 3, 2], "ellipsoid, diameters 6.00 x 6.00 x 4.00"),
 ])
 def test_description_reads_the_shape_from_its_curves(shape, scale, text):
