@@ -16,8 +16,10 @@ scan is fitted twice with the default pipeline and the same seed, ``assemble.sna
   middle one, and the height of every disc (a cylinder no higher than its radius): rays from inside the
   ground-truth plate through points sampled on its two exposed faces hit the fitted solid, thickness = median
   top hit - median bottom hit. This measures the fitted solid, whichever primitive makes the face;
-* the tree's CD (``metrics["cd"]``), the snaps kept and refused, and three sigmas: the true noise, the one
-  preprocessing estimated and the one csgfit.snap used (the estimate, or the points' scatter about the tree).
+* the tree's scan CD (``metrics["cd"]``), and against the part itself ``cd_surface`` and ``iou``
+  (csgfit.metrics: surface distance to the ground-truth mesh / its diagonal, no sampling floor; volumetric IoU);
+* the snaps kept and refused, and three sigmas: the true noise, the one preprocessing estimated and the one
+  csgfit.snap used (the estimate, or the points' scatter about the tree).
 
 Writes benchmarks/results/<name>.json and <name>.md.
 """
@@ -31,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import RESULTS, commit_id, relative_paths, write_result  # noqa: E402
 from external import fmt, table  # noqa: E402
 
 KINDS = ("plate_holes", "flange", "l_bracket", "block_pocket", "pipe_tee", "shaft_collar")
@@ -140,6 +142,7 @@ def main() -> None:
     import warnings
 
     from csgfit.exceptions import FitWarning
+    from csgfit.metrics import cd_surface, volumetric_iou
     from csgfit.scenes import make_scene, scan_scene
 
     warnings.simplefilter("ignore", FitWarning)
@@ -160,7 +163,8 @@ def main() -> None:
                 fit, sec = fit_scan(np.hstack([pts, nrm]), snap, args.threads, args.pipeline)
                 prims, mesh = fit.primitives, fit.to_mesh()
                 row[when] = {"cd": fit.metrics["cd"], "fallback": fit.metrics["fallback"], "seconds": sec,
-                             "n_prims": fit.metrics["n_prims"],
+                             "n_prims": fit.metrics["n_prims"], "cd_part": cd_surface(scene.mesh, mesh),
+                             "iou": volumetric_iou(scene.mesh, mesh),
                              "holes": [hole_radius(h, prims) for h in holes],
                              "plates": [plate_thickness(p, f, mesh) for p, f in zip(plates, faces)]}
                 if snap:
@@ -185,12 +189,14 @@ def main() -> None:
     summary = {v: summarize([r for r in rows if r["variant"] == v]) for v in variants}
     header = ["variant", "sigma true", "sigma est", "sigma snap", "grid", "holes", "hole |dr| before",
               "after", "plates", "plate |dt| before", "after", "after / sigma", "snaps kept", "refused",
-              "CD before", "CD after", "CD worse"]
+              "CD before", "CD after", "CD worse", "part CD before", "after", "IoU before", "after"]
     body = [[v, fmt(s["sigma_true"]), fmt(s["sigma_est"]), fmt(s["sigma_snap"]), s["grids"],
              f"{s['holes_matched']}/{s['holes']}", fmt(s["hole_err_before"]), fmt(s["hole_err_after"]),
              f"{s['plates_measured']}/{s['plates']}", fmt(s["plate_err_before"]), fmt(s["plate_err_after"]),
              fmt(s["after_over_sigma"], ".3f"), fmt(s["accepted"]), fmt(s["rejected"]), fmt(s["cd_before"], ".5f"),
-             fmt(s["cd_after"], ".5f"), f"{s['cd_worse']}/{s['n']}"] for v, s in summary.items()]
+             fmt(s["cd_after"], ".5f"), f"{s['cd_worse']}/{s['n']}", fmt(s["cd_part_before"], ".5f"),
+             fmt(s["cd_part_after"], ".5f"), fmt(s["iou_before"], ".4f"), fmt(s["iou_after"], ".4f")]
+            for v, s in summary.items()]
     scene_header = ["scene", "variant", "hole r true / before / after", "plate t true / before / after",
                     "CD before", "CD after", "snaps", "grid"]
     triple = lambda x: f"{x['true']:.3f} / {fmt(x['before'])} / {fmt(x['after'])}"  # noqa: E731
@@ -205,11 +211,12 @@ def main() -> None:
               "scenes": [r["scene"] for r in rows if r["variant"] == "clean"]}
     path = write_result(args.name, {"config": config, "summary": summary, "rows": rows})
     md = ["# Design intent (snapping) on synthetic scenes drawn on a grid", "",
-          f"Config: `{relative_paths(config)}`", "",
+          f"Commit `{commit_id()}`. Config: `{relative_paths(config)}`", "",
           "Median absolute errors in mm against the ground truth; `before`: `assemble.snap: false`, `after`: "
           "true (same scan, same seed). `after / sigma`: the larger of the two medians after snapping over the "
-          "median true noise sigma (goal <= 0.5 on the noisy scans). `CD worse`: fits whose CD rose with "
-          "snapping.", "", table(header, body, markdown=True), "", "## Per scene", "",
+          "median true noise sigma (goal <= 0.5 on the noisy scans). `CD`: the tree's scan CD (mean; `CD worse`: "
+          "fits whose scan CD rose with snapping); `part CD` and `IoU` (means) against the ground-truth mesh.", "",
+          table(header, body, markdown=True), "", "## Per scene", "",
           table(scene_header, scene_body, markdown=True), ""]
     (RESULTS / f"{args.name}.md").write_text("\n".join(md))
     print(f"wrote {path} and {RESULTS / (args.name + '.md')}")
@@ -235,7 +242,11 @@ def summarize(rows: list) -> dict:
            "accepted": int(sum(r["accepted"] for r in rows)), "rejected": int(sum(r["rejected"] for r in rows)),
            "cd_before": float(np.mean([r["before"]["cd"] for r in rows])),
            "cd_after": float(np.mean([r["after"]["cd"] for r in rows])),
-           "cd_worse": int(sum(r["after"]["cd"] > r["before"]["cd"] for r in rows))}
+           "cd_worse": int(sum(r["after"]["cd"] > r["before"]["cd"] for r in rows)),
+           "cd_change_pct": [float(100 * (r["after"]["cd"] / r["before"]["cd"] - 1)) for r in rows]}
+    for key in ("cd_part", "iou"):
+        for when in ("before", "after"):
+            out[f"{key}_{when}"] = float(np.mean([r[when][key] for r in rows]))
     after = [e for e in (out["hole_err_after"], out["plate_err_after"]) if e is not None]
     out["after_over_sigma"] = max(after) / out["sigma_true"] if after and out["sigma_true"] > 0 else None
     return out
