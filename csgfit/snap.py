@@ -240,7 +240,7 @@ def _snap_axes(st: "_State", dirs: list, tol: float) -> None:
                 b = a - (a @ dirs[j][0]) * dirs[j][0]
                 st.propose(k, replace(prim, rotation=quaternion_from_matrix(_turn(a, b / np.linalg.norm(b)) @ R)),
                            f"axis perpendicular to {dirs[j][3]} ({math.degrees(math.asin(dots[j])):.4f} deg)")
-        dirs.append((st.prims[k].matrix[:, 2], None, None, f"primitive {k}'s axis"))
+        dirs.append((st.prims[k].matrix[:, 2], st.prims[k].matrix, 2, f"primitive {k}'s axis"))  # its own frame
         st.axis_of[k] = len(dirs) - 1
 
 

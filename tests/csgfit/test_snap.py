@@ -149,3 +149,18 @@ def test_cli_no_snap_gives_the_unsnapped_tree(tmp_path, scan, fits):
     assert main([str(tmp_path / "scan.npy"), "-o", str(out), "-q", "--threads", "1", "--no-snap"]) == 0
     tree = loads_tree_json(out.read_text()).tree
     assert tree == fits[False].tree and tree != fits[True].tree
+
+
+def test_cylinders_parallel_to_an_oblique_cylinder_share_its_frame():
+    """Two holes along one oblique axis (no box or scan axis near it): the second snaps onto the first's axis
+    (the first one's axis had no frame to lend: the snap failed with a TypeError on the spot model)."""
+    axis = np.array([1.0, 0.35, 0.2]) / np.linalg.norm([1.0, 0.35, 0.2])
+    tilt = Rotation.from_rotvec([0.0, 0.004, 0.0]).apply(axis)
+    body = Primitive.sphere((0, 0, 0), 30.0)
+    truth = CSGTree.difference(body, Primitive.cylinder((0, 0, 0), axis, 5.0, 80),
+                               Primitive.cylinder((0, 12, 0), axis, 3.0, 80))
+    noisy = CSGTree.difference(body, Primitive.cylinder((0, 0, 0), axis, 5.0, 80),
+                               Primitive.cylinder((0, 12, 0), tilt, 3.0, 80))
+    res = _snap(noisy, _scan(truth))
+    _, first, second = res.tree.primitives()
+    assert abs(float(first.matrix[:, 2] @ second.matrix[:, 2])) == pytest.approx(1.0, abs=1e-12)
