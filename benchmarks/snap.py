@@ -187,8 +187,8 @@ def main() -> None:
                   f"  grid {row['grid']}  {row['before']['seconds'] + row['after']['seconds']:.0f} s", flush=True)
 
     summary = {v: summarize([r for r in rows if r["variant"] == v]) for v in variants}
-    header = ["variant", "sigma true", "sigma est", "sigma snap", "grid", "holes", "hole |dr| before",
-              "after", "plates", "plate |dt| before", "after", "after / sigma", "snaps kept", "refused",
+    header = ["variant", "sigma true", "sigma est", "sigma snap", "grid", "holes", "hole err before",
+              "after", "plates", "plate err before", "after", "after / sigma", "snaps kept", "refused",
               "CD before", "CD after", "CD worse", "part CD before", "after", "IoU before", "after"]
     body = [[v, fmt(s["sigma_true"]), fmt(s["sigma_est"]), fmt(s["sigma_snap"]), s["grids"],
              f"{s['holes_matched']}/{s['holes']}", fmt(s["hole_err_before"]), fmt(s["hole_err_after"]),
