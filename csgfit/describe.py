@@ -19,7 +19,7 @@ import numpy as np
 
 from regpn import supershape as ss
 
-__all__ = ["describe", "section_kind"]
+__all__ = ["describe", "section_kind", "profile_kind"]
 
 _POLYGON_NAMES = {3: "triangular", 4: "square", 5: "pentagonal", 6: "hexagonal", 7: "heptagonal", 8: "octagonal",
                   9: "nonagonal", 10: "decagonal", 11: "hendecagonal", 12: "dodecagonal"}
@@ -49,7 +49,7 @@ def section_kind(shape) -> tuple[str, int, float, float]:
     return ("star" if convexity < 0.85 else "lobed"), count, r_min, r_max
 
 
-def _profile_kind(shape) -> str:
+def profile_kind(shape) -> str:
     """"prism" when the profile has the square's corners (r2 max / min >= 97 % of sqrt 2: flat caps and
     side), "dome" when r2 is constant, else "rounded"."""
     p = np.asarray(shape, dtype=np.float64)
@@ -85,7 +85,7 @@ def describe(prim, units: str = "") -> str:
     sx, sy, sz = (float(v) for v in prim.scale)
     scale = 0.5 * (sx + sy)
     height = f"height {num(2 * sz)}{u}"
-    profile = _profile_kind(prim.shape)
+    profile = profile_kind(prim.shape)
     body = {"prism": "prism", "dome": "dome", "rounded": "block with rounded edges"}[profile]
     if kind == "circle":
         if profile == "dome":

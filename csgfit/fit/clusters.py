@@ -1,6 +1,7 @@
 """Fit one posed supershape to each free cluster of a segmentation (the fit stage's loop).
 
-Which clusters: "free" segments holding at least ``min_free_frac`` of the points (and 30), the
+Which clusters: the part's outward surfaces together as one free-form *body* (:mod:`csgfit.fit.body`) when
+the segmentation cut it into ``body_min_segments`` or more segments, and "free" segments holding at least ``min_free_frac`` of the points (and 30), the
 ``max_free`` largest; plane / cylinder / sphere / cone / torus segments need no fit (the assembly builds them
 exactly).
 """
@@ -12,6 +13,7 @@ import numpy as np
 
 from pipelines.schema import defaults
 
+from .body import body_indices, fit_body, is_template_like
 from .supershape_fit import FitResult, fit_primitive, load_regressor
 
 __all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
@@ -38,12 +40,14 @@ class FitConfig:
     # loop constants (not pipeline settings)
     min_free_frac: float = 0.02  # smaller clusters are fillets and edge slivers
     max_free: int = 6
+    body_min_segments: int = 3  # fewer: the per-face candidates already describe the part compactly
     fit_points: int = 256
 
 
 @dataclass(frozen=True, eq=False)
 class ClusterFit:
-    """A primitive fitted to one free segment: segment index, FitResult, point indices."""
+    """A primitive fitted to one free segment (or the part's body: segment -1): segment index, FitResult,
+    point indices."""
 
     segment: int
     result: FitResult
@@ -77,4 +81,11 @@ def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitCo
                             max_points=config.fit_points, max_nfev=config.refine_steps,
                             exponent_max=config.exponent_max, regressor_points=config.n_points)
         fits.append(ClusterFit(i, res, idx))
+    if len(segments) >= config.body_min_segments:
+        idx = body_indices(segments)
+        res = fit_body(P[idx], Nn[idx], regressor=regressor, seed=seed, noise=noise_sigma,
+                       max_points=config.fit_points, max_nfev=config.refine_steps,
+                       exponent_max=config.exponent_max, regressor_points=config.n_points) if len(idx) else None
+        if res is not None and not is_template_like(res.primitive):
+            fits.append(ClusterFit(-1, res, idx))
     return tuple(fits)

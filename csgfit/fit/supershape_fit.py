@@ -56,7 +56,8 @@ class FitResult:
 
 def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
                   noise: float | None = None, max_points: int = 1024, max_nfev: int | None = None,
-                  exponent_max: float = 100.0, regressor_points: int = 512, name: str = "") -> FitResult:
+                  exponent_max: float = 100.0, regressor_points: int = 512, name: str = "",
+                  frame=None, extra_starts=()) -> FitResult:
     """Fit the best single primitive to a cluster.
 
     Parameters
@@ -75,6 +76,8 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     max_nfev : refinement budget per start (default: per kind, 30 to 200 evaluations).
     exponent_max : upper bound of the free exponents (lower bound 0.5).
     regressor_points : points fed to the regressor (farthest point resampled; the model was trained on 512).
+    frame : (3, 3), optional: the frame the regressor and the templates see the cluster in (default its PCA).
+    extra_starts : further :class:`Start` objects refined beside the others.
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
@@ -85,7 +88,7 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     sigma = float(noise) if noise else 2e-3 * diag
     fit_pts = resample(p, max_points, seed) if len(p) > max_points else p
     starts = fit_starts(p, normals, hint=hint, kinds=kinds, regressor=regressor, seed=seed,
-                        regressor_points=regressor_points)
+                        regressor_points=regressor_points, frame=frame) + list(extra_starts)
     best, total = None, 0
     for start in starts:
         res = refine(fit_pts, start, f_scale=max(sigma, 1e-4 * diag), max_nfev=max_nfev,
@@ -104,7 +107,7 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
 
 
 def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
-               regressor_points: int = 512) -> list[Start]:
+               regressor_points: int = 512, frame=None) -> list[Start]:
     """Initial guesses for a cluster (see :func:`fit_primitive`), in a fixed order.
 
     Shapes: points (N, 3) -> list of Start
@@ -114,7 +117,7 @@ def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto",
     if kinds is None:
         kinds = [hint_kind] if hint_kind not in (None, "supershape") else ["box", "cylinder", "sphere", "supershape"]
     kinds = list(kinds)
-    norm = normalize_cluster(p, normals)
+    norm = normalize_cluster(p, normals, rotation=frame)
     R, c, s = norm.rotation, norm.centre, norm.scale
     starts: list[Start] = []
     if "box" in kinds:
