@@ -25,6 +25,7 @@ import numpy as np
 
 from ._atomic import atomic_write_text
 from .exceptions import OutputError
+from .describe import describe
 from .export import length_decimals, format_length, format_lengths, rotation_text, exact_kind
 
 __all__ = ["REPORT_EXTENSIONS", "write_report", "report_html", "dimensions"]
@@ -109,8 +110,10 @@ def report_html(fit, *, units: str | None = None, warnings: Iterable[str] = (), 
         parts.append("<p>No picture: the fit carries no scan points.</p>")
     parts.append(f"<h2>CSG tree</h2>\n<p><code>{_e(fit.tree.expression())}</code></p>")
     parts.append(_tree_table(fit.tree, units))
+    parts.append(_design_intent(fit.metrics.get("design_intent"), units))
     parts.append("<h2>Metrics</h2>")
-    parts.append(_table(["metric", "value", "meaning"], [[f"<code>{_e(k)}</code>", _e(_num(v)),
+    parts.append(_table(["metric", "value", "meaning"], [[f"<code>{_e(k)}</code>", _e(_num(v) if k != "design_intent"
+                                                          or v is None else "see Design intent"),
                                                           _e(_METRIC_NOTES.get(k, ""))]
                                                          for k, v in fit.metrics.items()], numeric=(1,)))
     parts.append("<h2>Stages</h2>")
@@ -199,7 +202,8 @@ def _tree_table(tree, units: str | None) -> str:
             kids = tree.children(node)
             what = f"the first minus the other {len(kids) - 1}" if tree.op(node) == "difference" else \
                 f"{len(kids)} operands"
-            rows.append([f"<span class=\"op\" style=\"{pad}\">{_e(tree.op(node))}</span>", _e(what), "", "", "", ""])
+            rows.append([f"<span class=\"op\" style=\"{pad}\">{_e(tree.op(node))}</span>", _e(what), "", "", "", "",
+                         ""])
             for child in kids:
                 visit(child, depth + 1)
             return
@@ -213,13 +217,31 @@ def _tree_table(tree, units: str | None) -> str:
         elif kind != "sphere":
             pose += rotation_text(prim.rotation)
         fit = ["-"] * 3 if stats is None else [str(stats.points), _num(stats.rmse), _num(stats.coverage)]
-        rows.append([f"<span style=\"{pad}\">{_e(label)}</span>", _e(dimensions(prim, decimals)), _e(pose),
-                     *map(_e, fit)])
+        rows.append([f"<span style=\"{pad}\">{_e(label)}</span>", _e(describe(prim, units or "")),
+                     _e(dimensions(prim, decimals)), _e(pose), *map(_e, fit)])
 
     visit(tree.root, 0)
     unit = units or "scan units"
-    return _table(["node", f"dimensions ({unit})", "pose", "points", f"rmse ({unit})", "coverage"], rows,
-                  numeric=(3, 4, 5), cls="tree")
+    return _table(["node", "what it is", f"dimensions ({unit})", "pose", "points", f"rmse ({unit})", "coverage"],
+                  rows, numeric=(4, 5, 6), cls="tree")
+
+
+def _design_intent(report: dict | None, units: str | None) -> str:
+    """The design-intent section: the grid, the noise and every snap, kept or refused, with its cost."""
+    if not report:
+        return "<h2>Design intent</h2>\n<p>Snapping was off (<code>--no-snap</code>).</p>"
+    if not all(k in report for k in ("accepted", "rejected", "grid", "sigma", "max_cost", "angle_deg", "snaps")):
+        return f"<h2>Design intent</h2>\n<p><code>{_e(_num(report))}</code></p>"
+    unit = f" {units}" if units else ""
+    head = (f"<h2>Design intent</h2>\n<p>{report['accepted']} snap(s) kept, {report['rejected']} refused; grid "
+            f"{_num(report['grid'])}{_e(unit)}, noise σ {_num(report['sigma'])}{_e(unit)}, a snap may cost at most "
+            f"{_num(report['max_cost'])}{_e(unit)} (RMS distance of its primitive's points), axes within "
+            f"{_num(report['angle_deg'])}°.</p>")
+    rows = [[_e(s["primitive"]), _e(s["type"]), _e(s["what"]), _e(_num(s["cost"])),
+             "kept" if s["accepted"] else _e(f"refused: {s['why']}" if s.get("why") else "refused")]
+            for s in report["snaps"]]
+    return head + "\n" + _table(["primitive", "kind", "snap", f"cost ({units or 'scan units'})", ""], rows,
+                                 numeric=(0, 3))
 
 
 def _table(header: list[str], rows: list[list[str]], *, head: bool = True, numeric: tuple[int, ...] = (),

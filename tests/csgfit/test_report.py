@@ -99,10 +99,12 @@ def test_page_parses_and_shows_the_fit(fit, page):
     assert len(tree_rows) == len(fit.tree.graph) == 7  # one row per node: difference + six cylinders
     assert tree_rows[0][0] == "difference"
     assert [r[0] for r in tree_rows[1:]] == ["cylinder"] * 6
-    assert tree_rows[1][1].startswith("⌀ 64.8") and "height 9.6" in tree_rows[1][1]
-    assert "axis (0.000, 0.000, 1.000)" in tree_rows[1][2]
-    assert [int(r[3]) for r in tree_rows[1:]] == [s.points for s in fit.tree.fit_stats()]
-    metric_rows = p.tables[2][1:]
+    assert tree_rows[1][1].startswith("cylinder, diameter 64.8")  # what it is (csgfit.describe)
+    assert tree_rows[1][2].startswith("⌀ 64.8") and "height 9.6" in tree_rows[1][2]
+    assert "axis (0.000, 0.000, 1.000)" in tree_rows[1][3]
+    assert [int(r[4]) for r in tree_rows[1:]] == [s.points for s in fit.tree.fit_stats()]
+    assert "Design intent" in page and f"{fit.metrics['snaps']} snap(s) kept" in page
+    metric_rows = p.tables[-1][1:]
     assert [r[0] for r in metric_rows] == list(fit.metrics)
     assert "preprocess, segmentation, fit, assemble" in page and "seconds" not in page
 
@@ -151,16 +153,17 @@ def test_nested_tree_fallback_warnings_and_escaping():
     assert "warning: worse than <the> hull" in text.replace("&lt;", "<").replace("&gt;", ">")
     assert "not a valid solid" in text and "this tree was assembled again" not in text  # a fallback
     rows = p.tables[1]
-    assert rows[0][1] == "dimensions (mm)"
+    assert rows[0][2] == "dimensions (mm)" and rows[3][1] == "box 4.00 x 3.00 x 1.00 mm"
     assert [r[0] for r in rows[1:]] == ["union", "difference", "box '<b>&plate'", "cylinder", "sphere", "supershape"]
     depth = [float(m) for m in re.findall(r"padding-left:([0-9.]+)em", text)]
     assert depth == sorted(depth[:3]) + depth[3:] and depth[0] < depth[1] < depth[2] == depth[3] > depth[4]
-    assert rows[3][1] == "edges 4.00 x 3.00 x 1.00" and rows[4][1] == "⌀ 1.00, height 2.00"
-    assert rows[5][1] == "⌀ 1.50" and rows[5][4] == "nan"
-    assert rows[6][1].startswith("half-extents 1.00 x 2.00 x 3.00; m 2, n 1.5/2.5/3.5, M 6")
-    assert rows[4][3:] == ["-", "-", "-"]
+    assert rows[3][2] == "edges 4.00 x 3.00 x 1.00" and rows[4][2] == "⌀ 1.00, height 2.00"
+    assert rows[5][2] == "⌀ 1.50" and rows[5][5] == "nan"
+    assert rows[6][2].startswith("half-extents 1.00 x 2.00 x 3.00; m 2, n 1.5/2.5/3.5, M 6")
+    assert rows[4][4:] == ["-", "-", "-"]
     assert "seconds" not in text and "<img" not in text  # no scan points: no picture
-    assert p.tables[2][-1][:2] == ["design_intent", '{"grid": 0.5, "kept": [1, 2]}']
+    assert p.tables[-1][-1][:2] == ["design_intent", "see Design intent"]
+    assert '{"grid": 0.5, "kept": [1, 2]}' in text.replace("&quot;", '"')  # an incomplete report shown as it is
     stages = _Page(report_html(fit, timings=True)).tables[-1]
     assert stages == [["stage", "seconds"], ["preprocess", "0.10"], ["total", "0.20"]]
 
@@ -176,7 +179,8 @@ def test_dimensions_of_other_kinds():
     rows = _Page(report_html(CSGFit(tree, metrics={}, timings={}, pipeline=None, seed=0,
                                     input=InputSummary()))).tables[1]
     assert [r[0] for r in rows[1:]] == ["difference", "torus", "cone"]
-    assert "axis (1.000, 0.000, 0.000)" in rows[2][2] and "axis (0.000, 0.000, -1.000)" in rows[3][2]
+    assert "axis (1.000, 0.000, 0.000)" in rows[2][3] and "axis (0.000, 0.000, -1.000)" in rows[3][3]
+    assert rows[2][1].startswith("torus, major radius 5.00") and rows[3][1].startswith("cone, diameters 4.00")
     # a kind without a formatter: its half-extents and parameters
     other = SimpleNamespace(kind="wedge", shape=np.array([0.5, 2.0]), scale=np.array([2.0, 2.0, 3.0]))
     assert dimensions(other, 1) == "half-extents 2.0 x 2.0 x 3.0; params 0.5, 2"
