@@ -343,7 +343,7 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
 
     from ._atomic import check_output_path
     from .api import fit_primitives
-    from .exceptions import FallbackError, FitWarning, OutputError, ParameterError
+    from .exceptions import ExportWarning, FallbackError, FitWarning, OutputError, ParameterError
 
     if report_timings and report is None:
         raise ParameterError("--report-timings needs --report")
@@ -410,7 +410,14 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
     if report is not None:
         notes = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
         writers.append((report, lambda tmp: fit.to_report(tmp, warnings=notes, timings=report_timings)))
-    _write_all(run, writers)
+    with warnings.catch_warnings(record=True) as written:
+        warnings.simplefilter("always", ExportWarning)
+        _write_all(run, writers)
+    for w in written:
+        if issubclass(w.category, ExportWarning):
+            _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if not quiet:
         _summary(fit, time.perf_counter() - t0, verbose)
     if strict and fit.metrics.get("fallback"):

@@ -37,7 +37,7 @@ __all__ = [
     "OutputError",
     "ConfigError",
     "TreeFormatError",
-    "EXIT_CODES", "FallbackError", "FitWarning"]
+    "EXIT_CODES", "FallbackError", "FitWarning", "ExportWarning"]
 
 
 class CsgfitError(Exception):
@@ -105,6 +105,11 @@ class FitWarning(UserWarning):
     """A fit that is returned but is not what was asked for (the convex hull stood in for a tree that
     explained the scan worse than it, or for no valid tree). The CLI prints it as one line; with ``--strict``
     the run ends with :class:`FallbackError`."""
+
+
+class ExportWarning(UserWarning):
+    """An output that is written but not as asked for (a STEP solid written faceted because OpenCASCADE's exact
+    booleans failed). The CLI prints it as one line."""
 
 
 #: Exit code of each error class, as in the table above.

@@ -22,7 +22,11 @@ B-spline solid's volume is within 1.5e-6 of the supershape's exact volume, the f
 23 MB and 26 s (measured).
 
 The tree's booleans are ``BRepAlgoAPI_Fuse`` / ``Cut`` / ``Common``; faces split by them are merged
-again (``ShapeUpgrade_UnifySameDomain``). :func:`export_step` reads the file back before it replaces
+again (``ShapeUpgrade_UnifySameDomain``); an invalid result is mended with ``ShapeFix_Shape``, and a result that
+disagrees with the mesh is built again with the primitives clipped to the mesh's box, then with fuzzy booleans
+(1e-5 of the mesh's size: faces that snapping made coplanar, touching tori). Should all of that fail (seen on two
+intersecting tori and on deep trees of exactly coplanar faces), the solid of the tree's own manifold mesh (the export's
+grid) is written as planar faces, with an :class:`~csgfit.exceptions.ExportWarning` saying so. :func:`export_step` reads the file back before it replaces
 the destination and compares it with what was built and with the tree's mesh, so a boolean that
 OpenCASCADE got wrong becomes an error, not a file. Lengths are written as they are in the tree (the
 scan's units), labelled millimetres, STEP's default unit.
@@ -57,6 +61,9 @@ _SMALL_FACE = 1e-6
 _READ_BACK, _MESH_RELATIVE, _MESH_OF_PRIMITIVES = 1e-5, 0.02, 1e-3
 #: The clip box of a second build reaches past the mesh's by this share of the largest primitive half-size.
 _CLIP_MARGIN = 0.02
+#: The last rebuild's fuzzy boolean value, as a share of the mesh's size.
+_FUZZY = 1e-5
+_FUZZY_NOW = [0.0]
 #: Relative accuracy asked of OpenCASCADE's volume integration (:func:`solid_check`).
 _VOLUME_EPS = 1e-8
 _INSTALL_HINT = "pip install 'csgfit[cad]' (the cadquery-ocp-novtk wheel)"
@@ -167,8 +174,14 @@ def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_thet
     solids = _solids(shape)
     if not solids:
         raise OutputError(f"cannot export {_clipped(tree)} to STEP: the solid is empty")
-    if not all(BRepCheck_Analyzer(s).IsValid() for s in solids):
-        raise OutputError(f"OpenCASCADE built an invalid solid for {_clipped(tree)}")
+    if not all(BRepCheck_Analyzer(s).IsValid() for s in solids):  # ShapeFix_Shape mends tolerances and wires
+        from OCP.ShapeFix import ShapeFix_Shape
+
+        fix = ShapeFix_Shape(shape)
+        fix.Perform()
+        solids = _solids(fix.Shape())
+        if not solids or not all(BRepCheck_Analyzer(s).IsValid() for s in solids):
+            raise OutputError(f"OpenCASCADE built an invalid solid for {_clipped(tree)}")
     return solids[0] if len(solids) == 1 else _compound(solids)
 
 
@@ -287,13 +300,50 @@ def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
     # the exact solid reaches past the mesh by at most the flat-face rounding of the supershapes (1.9 % of a
     # box's half-size at its corners)
     margin = _CLIP_MARGIN * max(float(p.scale.max()) for p in tree.primitives()) + 0.01 * float(mesh.scale)
-    shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi,
-                       clip=mesh.bounds + np.array([[-margin], [margin]]))
+    clip = mesh.bounds + np.array([[-margin], [margin]])
+    check, error = None, None
+    # then with fuzzy booleans (faces closer than the fuzzy value count as one: coincident faces that snapping
+    # made exactly coplanar, tangent tori)
+    for fuzzy in (0.0, _FUZZY * float(mesh.scale)):
+        try:
+            with _fuzzy_booleans(fuzzy):
+                shape = tree_solid(tree, freeform=freeform, n_theta=n_theta, n_phi=n_phi, clip=clip)
+            check = solid_check(shape)
+        except OutputError as exc:
+            error = exc
+            continue
+        if abs(check.volume - mesh.volume) <= allowed:
+            return shape, check
+    why = str(error) if check is None else (f"OpenCASCADE's solid has volume {check.volume:.6g} but the mesh "
+                                            f"{mesh.volume:.6g}")
+    return _faceted_fallback(tree, mesh, why)
+
+
+def _faceted_fallback(tree: CSGTree, mesh, why: str):
+    """The last resort: the solid of the tree's own manifold mesh as planar faces, with a warning;
+    OutputError if even that is not the mesh's volume."""
+    import warnings
+
+    from .exceptions import ExportWarning
+
+    shape = _faceted_solid(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
     check = solid_check(shape)
-    if abs(check.volume - mesh.volume) > allowed:
-        raise OutputError(f"OpenCASCADE's solid of {_clipped(tree)} has volume {check.volume:.6g} but its mesh "
-                          f"{mesh.volume:.6g}: a boolean failed (nearly coincident faces?)")
+    if abs(check.volume - mesh.volume) > _MESH_RELATIVE * mesh.volume:
+        raise OutputError(f"cannot export {_clipped(tree)} to STEP: {why}, and its faceted solid fails too")
+    warnings.warn(f"STEP of {_clipped(tree, width=60)}: exact booleans failed ({why[:120]}); written as the "
+                  f"faceted solid of its mesh ({len(mesh.faces)} triangles)", ExportWarning, stacklevel=4)
     return shape, check
+
+
+@contextlib.contextmanager
+def _fuzzy_booleans(value: float):
+    """Booleans inside run with OpenCASCADE's fuzzy value ``value`` (0: exact)."""
+    old = _FUZZY_NOW[0]
+    _FUZZY_NOW[0] = float(value)
+    try:
+        yield
+    finally:
+        _FUZZY_NOW[0] = old
 
 
 def _check_read_back(tree: CSGTree, back: SolidCheck, built: SolidCheck) -> None:
@@ -370,6 +420,8 @@ def _boolean(op: str, objects: list, tools: list, what: str):
     algo.SetArguments(_shape_list(objects))
     algo.SetTools(_shape_list(tools))
     algo.SetRunParallel(False)  # thread counts are the caller's (regpn.threads)
+    if _FUZZY_NOW[0] > 0:
+        algo.SetFuzzyValue(_FUZZY_NOW[0])
     algo.Build()
     if not algo.IsDone():
         raise OutputError(f"OpenCASCADE's {op} failed on {what}")

@@ -222,27 +222,40 @@ def test_boolean_on_nearly_coincident_faces_is_built_again_clipped(tmp_path):
     assert check.ok and check.volume == pytest.approx(mesh.volume, rel=0.05)
 
 
-def test_boolean_that_stays_wrong_is_refused(tmp_path):
-    """Two of the boxes alone: their thin slab's far faces are part of the result, so clipping cannot drop them
-    and the wrong solid is refused (or, should a later OpenCASCADE get it right, written right)."""
+def test_boolean_that_stays_wrong_is_written_faceted_with_a_warning(tmp_path):
+    """Two of the boxes alone: their thin slab's far faces are part of the result, so neither clipping nor fuzzy
+    booleans get it right; the solid of the tree's mesh is written instead, with a warning (or, should a later
+    OpenCASCADE get it right, the exact solid)."""
+    import warnings
+
+    from csgfit.exceptions import ExportWarning
+
     tree = CSGTree.intersection(*_half_spaces().primitives()[:2])
-    try:
-        path = export_step(tree, tmp_path / "slab.step")
-    except OutputError as exc:
-        assert "a boolean failed" in str(exc)
-        assert list(tmp_path.iterdir()) == []
-    else:
-        assert solid_check(read_step(path)).volume == pytest.approx(mesh_of(tree).volume, rel=0.03)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        path = export_step(tree, tmp_path / "slab.step", n_theta=32, n_phi=16)  # a coarse mesh: a quick fallback
+    check = solid_check(read_step(path))
+    faceted = [w for w in caught if issubclass(w.category, ExportWarning)]
+    # exact (the fuzzy rebuild, measured +3.9 % against the mesh of the exponent-100 half-space boxes, whose
+    # rounded corners the mesh has) or faceted (the mesh itself)
+    mesh = mesh_of(tree, n_theta=32, n_phi=16) if faceted else mesh_of(tree)
+    assert check.ok and check.volume == pytest.approx(mesh.volume, rel=1e-4 if faceted else 0.05)
+    assert not faceted or "written as the faceted solid of its mesh" in str(faceted[0].message)
 
 
-def test_solid_that_disagrees_with_its_mesh_is_refused(tmp_path, monkeypatch):
+def test_solid_that_disagrees_with_its_mesh_is_replaced_by_the_mesh_solid(tmp_path, monkeypatch):
+    """An exact solid that disagrees with the tree's mesh is not written: the mesh's faceted solid is, with an
+    ExportWarning (here the mesh is made 10 % larger, so every exact rebuild disagrees)."""
+    from csgfit.exceptions import ExportWarning
+
     evaluate = sys.modules["csgfit.csg.evaluate"]
     true_mesh_of = evaluate.mesh_of
     monkeypatch.setattr(evaluate, "mesh_of", lambda tree, **kw: true_mesh_of(tree, **kw).apply_scale(1.1))
-    with pytest.raises(OutputError, match="a boolean failed"):
-        export_step(_plate()[0], tmp_path / "plate.step")
-    assert list(tmp_path.iterdir()) == []
-    assert export_step(_plate()[0], tmp_path / "plate.step", verify=False).is_file()
+    with pytest.warns(ExportWarning, match="exact booleans failed .* written as the faceted solid"):
+        path = export_step(_plate()[0], tmp_path / "plate.step", n_theta=32, n_phi=16)
+    mesh = evaluate.mesh_of(_plate()[0], n_theta=32, n_phi=16)
+    assert solid_check(read_step(path)).volume == pytest.approx(mesh.volume, rel=1e-6)
+    assert export_step(_plate()[0], tmp_path / "exact.step", verify=False).is_file()
 
 
 def test_invalid_bspline_falls_back_to_faceted(monkeypatch):
