@@ -9,7 +9,7 @@ Every tree is then written as STEP (:func:`csgfit.step.export_step`) and OpenSCA
 (:func:`csgfit.export.export_scad`); each STEP file is read back with OpenCASCADE's STEP reader and checked
 (one solid, ``BRepCheck_Analyzer`` valid, closed shell), its volume compared with the manifold mesh of the
 same tree (:func:`csgfit.csg.evaluate.mesh_of` at 128 x 64), and the SCAD primitive statements are counted
-(parametric ``cube`` / ``cylinder`` / ``sphere`` against ``polyhedron``).
+(parametric ``cube`` / ``cylinder`` (cones too) / ``sphere`` / ``rotate_extrude`` (tori) against ``polyhedron``).
 Writes benchmarks/results/cad_export.json and .md.
 """
 from __future__ import annotations
@@ -128,7 +128,7 @@ def markdown(rows: list[dict], summary: dict) -> str:
              f"against the 256 x 128 mesh: median {fmt(s['median_abs_rel_volume_diff_fine_mesh'], '.2e')}, max "
              f"{fmt(s['max_abs_rel_volume_diff_fine_mesh'], '.2e')}; bounding boxes differ by at most "
              f"{fmt(s['max_bbox_diff_over_diag'], '.1e')} of the diagonal",
-             f"- SCAD primitives: {s['n_scad_parametric']} parametric (cube / cylinder / sphere) and "
+             f"- SCAD primitives: {s['n_scad_parametric']} parametric (cube / cylinder / sphere / cone / torus) and "
              f"{s['n_scad_polyhedron']} polyhedron of {s['n_primitives']}",
              f"- STEP export seconds: median {fmt(s['median_step_seconds'], '.2f')}, "
              f"max {fmt(s['max_step_seconds'], '.2f')}", "", table(HEADER, body, markdown=True), ""]

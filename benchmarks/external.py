@@ -126,7 +126,8 @@ def baseline_meshes(points) -> dict:
 
 
 def scad_primitive_count(text: str) -> int:
-    """Number of cube / cylinder / sphere calls of an OpenSCAD program, user modules expanded (no loops)."""
+    """Number of cube / cylinder (cones too) / sphere / rotate_extrude (tori) calls of an OpenSCAD program, user
+    modules expanded (no loops)."""
     text = re.sub(r"/\*.*?\*/", "", re.sub(r"//[^\n]*", "", text), flags=re.S)
     modules: dict[str, str] = {}
     for m in list(re.finditer(r"\bmodule\s+(\w+)\s*\([^)]*\)\s*\{", text)):
@@ -138,7 +139,7 @@ def scad_primitive_count(text: str) -> int:
         text = text.replace(text[m.start():i], " ")
 
     def count(body: str, seen: tuple = ()) -> int:
-        n = len(re.findall(r"\b(?:cube|cylinder|sphere)\s*\(", body))
+        n = len(re.findall(r"\b(?:cube|cylinder|sphere|rotate_extrude)\s*\(", body))
         for name, inner in modules.items():
             if name not in seen:
                 n += len(re.findall(rf"\b{name}\s*\(", body)) * count(inner, seen + (name,))
