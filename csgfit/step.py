@@ -25,10 +25,10 @@ The tree's booleans are ``BRepAlgoAPI_Fuse`` / ``Cut`` / ``Common``; faces split
 again (``ShapeUpgrade_UnifySameDomain``); an invalid result is mended with ``ShapeFix_Shape``, and a result that
 disagrees with the mesh is built again with the primitives clipped to the mesh's box, then with fuzzy booleans
 (1e-5 of the mesh's size: faces that snapping made coplanar, touching tori). Should all of that fail (seen on two
-intersecting tori and on deep trees of exactly coplanar faces), the solid of the tree's own manifold mesh (the export's
-grid) is written as planar faces, with an :class:`~csgfit.exceptions.ExportWarning` saying so. :func:`export_step` reads the file back before it replaces
-the destination and compares it with what was built and with the tree's mesh, so a boolean that
-OpenCASCADE got wrong becomes an error, not a file. Lengths are written as they are in the tree (the
+intersecting tori and on deep trees of exactly coplanar faces), the solid of the tree's own manifold mesh (at most
+64 x 32) is written as planar faces, with an :class:`~csgfit.exceptions.ExportWarning` saying so.
+:func:`export_step` reads the file back before it replaces the destination and compares it with what was built,
+so a file that does not read back as that solid becomes an error, not a file. Lengths are written as they are in the tree (the
 scan's units), labelled millimetres, STEP's default unit.
 
 OpenCASCADE comes from the ``cad`` extra (``pip install csgfit[cad]``, the ``cadquery-ocp-novtk``
@@ -61,6 +61,8 @@ _SMALL_FACE = 1e-6
 _READ_BACK, _MESH_RELATIVE, _MESH_OF_PRIMITIVES = 1e-5, 0.02, 1e-3
 #: The clip box of a second build reaches past the mesh's by this share of the largest primitive half-size.
 _CLIP_MARGIN = 0.02
+#: Finest grid of the mesh whose faceted solid stands in when the exact booleans fail.
+_FACETED_GRID = (64, 32)
 #: The last rebuild's fuzzy boolean value, as a share of the mesh's size.
 _FUZZY = 1e-5
 _FUZZY_NOW = [0.0]
@@ -316,15 +318,18 @@ def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
             return shape, check
     why = str(error) if check is None else (f"OpenCASCADE's solid has volume {check.volume:.6g} but the mesh "
                                             f"{mesh.volume:.6g}")
-    return _faceted_fallback(tree, mesh, why)
+    return _faceted_fallback(tree, min(n_theta, _FACETED_GRID[0]), min(n_phi, _FACETED_GRID[1]), why)
 
 
-def _faceted_fallback(tree: CSGTree, mesh, why: str):
-    """The last resort: the solid of the tree's own manifold mesh as planar faces, with a warning;
-    OutputError if even that is not the mesh's volume."""
+def _faceted_fallback(tree: CSGTree, n_theta: int, n_phi: int, why: str):
+    """The last resort: the solid of the tree's own manifold mesh (at most 64 x 32: a faceted STEP of a finer
+    mesh takes minutes) as planar faces, with a warning; OutputError if even that is not the mesh's volume."""
     import warnings
 
+    from .csg.evaluate import mesh_of
     from .exceptions import ExportWarning
+
+    mesh = mesh_of(tree, n_theta=n_theta, n_phi=n_phi)
 
     shape = _faceted_solid(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
     check = solid_check(shape)
