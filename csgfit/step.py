@@ -91,8 +91,8 @@ def export_step(tree: "CSGTree | Primitive", path: str | os.PathLike, *, freefor
         replaces ``path``: the same number of valid closed solids and the same volume. OpenCASCADE's
         booleans can fail silently on nearly coincident faces; a solid that disagrees with the mesh is
         built once more with every primitive first clipped to the mesh's bounding box (with a margin, so
-        the result is the same), which drops the far faces where that happens, and is an error if it
-        still disagrees.
+        the result is the same), which drops the far faces where that happens, then with fuzzy booleans;
+        should it still disagree, the mesh's faceted solid is written with an ExportWarning.
 
     Returns
     -------
@@ -284,7 +284,8 @@ def _clipped(tree: CSGTree, node: int = 0, width: int = 80) -> str:
 
 def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
     """(shape, SolidCheck) of :func:`tree_solid`, whose volume agrees with the tree's mesh; else built again with
-    the primitives clipped to the mesh's box (export_step's ``verify``); OutputError if that disagrees too."""
+    the primitives clipped to the mesh's box, then also with fuzzy booleans (export_step's ``verify``); else the
+    mesh's faceted solid (:func:`_faceted_fallback`)."""
     from .csg.evaluate import mesh_of
 
     mesh = mesh_of(tree, n_theta=n_theta, n_phi=n_phi)
@@ -304,8 +305,8 @@ def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
     margin = _CLIP_MARGIN * max(float(p.scale.max()) for p in tree.primitives()) + 0.01 * float(mesh.scale)
     clip = mesh.bounds + np.array([[-margin], [margin]])
     check, error = None, None
-    # then with fuzzy booleans (faces closer than the fuzzy value count as one: coincident faces that snapping
-    # made exactly coplanar, tangent tori)
+    # clipped, then clipped with fuzzy booleans (faces closer than the fuzzy value count as one: coincident
+    # faces that snapping made exactly coplanar, tangent tori)
     for fuzzy in (0.0, _FUZZY * float(mesh.scale)):
         try:
             with _fuzzy_booleans(fuzzy):

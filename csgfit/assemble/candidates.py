@@ -168,12 +168,7 @@ def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
         if abs(c[k]) > ALIGN_COS:
             axis = F[:, k] * np.sign(c[k])
             break
-    t_all = (P - cyl.centre) @ axis
-    bb = (float(t_all.min()), float(t_all.max()))
-    caps = [(float(np.median((P[pl.indices] - cyl.centre) @ axis)), float(np.sign(pl.normal @ axis)))
-            for pl in planes if abs(float(pl.normal @ axis)) > ALIGN_COS]
-    offs = merge_offsets(np.array([c[0] for c in caps] + list(bb)), tol)
-    lo_s, hi_s = _snap(cyl.lo, offs, 3 * tol), _snap(cyl.hi, offs, 3 * tol)
+    bb, caps, lo_s, hi_s = _axial_ends(P, cyl.centre, axis, planes, cyl.lo, cyl.hi, tol)
     role = 1 if cyl.outward else -1
     ends = {(cyl.lo, cyl.hi), (lo_s, hi_s), (bb[0], hi_s), (lo_s, bb[1]), (bb[0], bb[1])}
     out = []
@@ -200,12 +195,7 @@ def _cone_candidates(P, cone, planes, tol, margin):
     part's extent; cavities (countersinks) open past the part along their slope. ``lo``/``hi``: distances
     from the apex along the axis (the radius there is ``t tan(half_angle)``)."""
     axis, slope = cone.axis, float(np.tan(cone.half_angle))
-    t_all = (P - cone.apex) @ axis
-    bb = (max(float(t_all.min()), 0.0), float(t_all.max()))
-    caps = [(float(np.median((P[pl.indices] - cone.apex) @ axis)), float(np.sign(pl.normal @ axis)))
-            for pl in planes if abs(float(pl.normal @ axis)) > ALIGN_COS]
-    offs = merge_offsets(np.array([c[0] for c in caps] + list(bb)), tol)
-    lo_s, hi_s = _snap(cone.lo, offs, 3 * tol), _snap(cone.hi, offs, 3 * tol)
+    bb, _, lo_s, hi_s = _axial_ends(P, cone.apex, axis, planes, cone.lo, cone.hi, tol, lowest=0.0)
     if lo_s <= tol / max(slope, 1e-9):  # within tol of the apex: a sharp tip
         lo_s = 0.0
     role = 1 if cone.outward else -1
@@ -225,6 +215,18 @@ def _cone_candidates(P, cone, planes, tol, margin):
 # ------------------------------------------------------------------------------------------------
 # helpers
 # ------------------------------------------------------------------------------------------------
+def _axial_ends(P, origin, axis, planes, lo, hi, tol, lowest=-np.inf):
+    """Along ``axis`` from ``origin``: the part's extent ``bb`` (its low end at least ``lowest``), the planes
+    across the axis as ``(offset, facing sign)``, and a segment's ends ``lo``, ``hi`` snapped within ``3 tol`` to
+    those offsets or the extent (cylinders and cones)."""
+    t_all = (P - origin) @ axis
+    bb = (max(float(t_all.min()), lowest), float(t_all.max()))
+    caps = [(float(np.median((P[pl.indices] - origin) @ axis)), float(np.sign(pl.normal @ axis)))
+            for pl in planes if abs(float(pl.normal @ axis)) > ALIGN_COS]
+    offs = merge_offsets(np.array([c[0] for c in caps] + list(bb)), tol)
+    return bb, caps, _snap(lo, offs, 3 * tol), _snap(hi, offs, 3 * tol)
+
+
 def _snap(x, offs, tol):
     if len(offs) == 0:
         return float(x)

@@ -49,7 +49,7 @@ def extrusion_frame(points, normals) -> tuple[np.ndarray, float]:
     """
     p, n = np.asarray(points, float), np.asarray(normals, float)
     frame = pca_frame(p)
-    w, v = np.linalg.eigh(n.T @ n)
+    _, v = np.linalg.eigh(n.T @ n)
     axes = [frame[:, k] for k in range(3)] + [v[:, k] for k in range(3)]
     scores = []
     for a in axes:

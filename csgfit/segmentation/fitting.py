@@ -64,14 +64,8 @@ def algebraic_fit(kind: str, points: np.ndarray, normals: np.ndarray, sign: floa
 def _torus_fit(points, normals, sign, axis=None):
     """Axis from the normal lines (:func:`revolution_axis`; with ``axis`` given only its position), then the
     tube circle by a Kasa fit in the half-plane (distance to the axis, height along it)."""
-    a, q, _ = revolution_axis(points[None], normals[None])
+    a, q, _ = revolution_axis(points[None], normals[None], axis)
     a, q = a[0], q[0]
-    if axis is not None:  # the best line of direction ``axis``: abar = -C^-1 B^T a
-        rows = np.concatenate([np.cross(points, normals), normals], axis=1)
-        m = rows.T @ rows
-        c = m[3:, 3:] + 1e-12 * np.trace(m[3:, 3:]) * np.eye(3)
-        a = np.asarray(axis, float) / np.linalg.norm(axis)
-        q = np.cross(a, -np.linalg.solve(c, m[3:, :3] @ a))
     v = points - q
     z = v @ a
     rho = np.linalg.norm(v - np.outer(z, a), axis=1)

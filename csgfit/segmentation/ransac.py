@@ -314,18 +314,18 @@ class _Detector:
         return float(np.sum(1.0 - np.minimum(d * d, 1.0)))
 
     def _covers(self, kind: str, model: np.ndarray, idx: np.ndarray) -> tuple[bool, float]:
-        """Coverage test: gap-free arc around the axis (cylinders, cones), a cap (spheres)."""
+        """Coverage test: gap-free arc around the axis (cylinders, cones, tori), a cap (spheres; tori too: around
+        the tube, a bead or groove, not a sliver of it)."""
         if kind == "plane":
             return True, 1.0
         if kind == "sphere":
             return cap_spread(self.n[idx]) >= self.sphere_spread, 1.0
         axis, base = (model[:3], model[3:6]) if kind == "cylinder" else (model[3:6], model[:3])
-        if kind == "torus":  # around the axis, and around the tube (a bead or groove, not a sliver of it)
-            span, fill = arc_span(self.p[idx], axis, base)
-            ok = span * 360.0 >= self.cfg.min_arc_deg and fill >= self.cfg.min_arc_fill
-            return ok and cap_spread(self.n[idx]) >= self.sphere_spread, span
         span, fill = arc_span(self.p[idx], axis, base)
-        return span * 360.0 >= self.cfg.min_arc_deg and fill >= self.cfg.min_arc_fill, span
+        ok = span * 360.0 >= self.cfg.min_arc_deg and fill >= self.cfg.min_arc_fill
+        if kind == "torus":
+            ok = ok and cap_spread(self.n[idx]) >= self.sphere_spread
+        return ok, span
 
     def _finalize(self, kind: str, model: np.ndarray, idx: np.ndarray) -> list[Detection]:
         model = least_squares_fit(kind, model, self.p[idx], self.n[idx], 0.5 * self.eps, seed=self.seed)

@@ -325,13 +325,14 @@ def cone_from_three(p1, n1, p2, n2, p3, n3, min_det: float = 1e-3):
     return np.concatenate([apex, a, half[:, None], sign[:, None]], axis=1), valid
 
 
-def revolution_axis(points: np.ndarray, normals: np.ndarray):
+def revolution_axis(points: np.ndarray, normals: np.ndarray, axis: np.ndarray | None = None):
     """Axis of a surface of revolution from oriented points: the line that the normal lines meet best.
 
     A normal line ``(n, p x n)`` meets the line ``(a, abar)`` when ``a . (p x n) + abar . n = 0``; the least
     squares solution with ``|a| = 1`` is the smallest eigenvector of a Schur complement (Pottmann & Randrup,
     "Rotational and helical surface approximation"). Batched; returns (axis (H, 3) unit, point on the axis
-    nearest the origin (H, 3), residual eigenvalue (H,)).
+    nearest the origin (H, 3), residual eigenvalue (H,)). With ``axis`` (3,) given only the line's position
+    is fitted (``abar = -C^-1 B^T a``) and the residual is NaN.
 
     Shapes: points (H, K, 3), normals (H, K, 3) -> (H, 3), (H, 3), (H,)
     """
@@ -339,6 +340,10 @@ def revolution_axis(points: np.ndarray, normals: np.ndarray):
     m = np.einsum("hki,hkj->hij", rows, rows)
     a_blk, b_blk, c_blk = m[:, :3, :3], m[:, :3, 3:], m[:, 3:, 3:]
     c_blk = c_blk + 1e-12 * np.trace(c_blk, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+    if axis is not None:
+        a = np.broadcast_to(np.asarray(axis, float) / np.linalg.norm(axis), (len(m), 3))
+        abar = -np.linalg.solve(c_blk, np.einsum("hji,hj->hi", b_blk, a)[:, :, None])[:, :, 0]
+        return a, np.cross(a, abar), np.full(len(m), np.nan)
     c_inv_bt = np.linalg.solve(c_blk, np.transpose(b_blk, (0, 2, 1)))  # C^-1 B^T
     schur = a_blk - b_blk @ c_inv_bt
     vals, vecs = np.linalg.eigh(0.5 * (schur + np.transpose(schur, (0, 2, 1))))
