@@ -19,7 +19,8 @@ SYMMETRY_IDX = (IDX["m"], IDX["M"])
 EXPONENT_IDX = tuple(IDX[p] for p in ("n1", "n2", "n3", "N1", "N2", "N3"))
 #: Indices of the profile scales.
 SCALE_IDX = (IDX["a"], IDX["b"])
-#: Symmetry numbers are classes 1..MAX_SYMMETRY (class index = value - 1).
+#: Symmetry numbers are classes 1..MAX_SYMMETRY (class index = value - 1) for the presets with m, M <= 9;
+#: a preset with larger ones has as many classes as its largest (:attr:`Preset.n_symmetry`).
 MAX_SYMMETRY = 9
 
 
@@ -167,6 +168,46 @@ PRESET_TABLE: dict[str, dict] = {
         },
         "axis_scale": (0.25, 1.0),
     },
+    "parts": {
+        # Free-form part bodies seen in their extrusion frame (csgfit's body hypothesis): regular polygon
+        # prisms, stars, lobed / toothed discs with up to 24 sides / points / teeth, rounded rectangles and
+        # round bodies; flat caps (prisms, plates) or a rounded profile (domes, rounded blocks).
+        "families": {
+            "polygon": {
+                "weight": 0.3,
+                "m": ("int", 3, 24), "n1": ("log", 3.0, 100.0), "n2": ("ratio", "n1", 0.3, 1.5, 2.0, 100.0),
+                "n3": ("same", "n2"),
+                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
+                "a": ("const", 1.0), "b": ("const", 1.0),
+            },
+            "star": {
+                "weight": 0.2,
+                "m": ("int", 3, 12), "n1": ("log", 1.0, 4.0), "n2": ("uniform", 4.0, 12.0), "n3": ("same", "n2"),
+                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
+                "a": ("const", 1.0), "b": ("const", 1.0),
+            },
+            "toothed": {
+                "weight": 0.2,
+                "m": ("int", 5, 24), "n1": ("uniform", 8.0, 40.0), "n2": ("ratio", "n1", 0.3, 0.6, 2.0, 100.0),
+                "n3": ("same", "n2"),
+                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
+                "a": ("const", 1.0), "b": ("const", 1.0),
+            },
+            "rounded": {
+                "weight": 0.2,
+                "m": ("const", 4), "n1": ("log", 2.5, 20.0), "n2": ("same", "n1"), "n3": ("same", "n1"),
+                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
+                "a": ("const", 1.0), "b": ("const", 1.0),
+            },
+            "round": {
+                "weight": 0.1,
+                "m": ("const", 4), "n1": ("const", 2.0), "n2": ("const", 2.0), "n3": ("const", 2.0),
+                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
+                "a": ("const", 1.0), "b": ("const", 1.0),
+            },
+        },
+        "axis_scale": None,
+    },
 }
 PRESETS = tuple(PRESET_TABLE)
 
@@ -244,6 +285,11 @@ class Preset:
                     cols[p] = np.clip(cols[spec[1]] * cols[p], spec[4], spec[5])
             out[sel] = np.stack([cols[p] for p in PARAM_NAMES], axis=1)
         return out, fam_idx
+
+    @property
+    def n_symmetry(self) -> int:
+        """Number of symmetry classes a classifier of this preset has: 1 ... max(9, the largest m or M)."""
+        return max(MAX_SYMMETRY, *(int(self.bounds(p)[1]) for p in ("m", "M")))
 
     def family_names(self) -> list[str]:
         return list(self.table["families"])

@@ -10,6 +10,7 @@ import torch
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .errors import CheckpointError
+from .losses import mask_logits
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
 from .threads import thread_limit
@@ -113,6 +114,25 @@ class Regressor:
         if single:
             pred, rms = pred[0], rms[0]
         return (pred, rms) if return_residual else pred
+
+    def predict_symmetry(self, clouds, *, k: int = 3, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's parameters and its k most probable m values with their probabilities (no refinement:
+        for clouds whose phase about z is unknown, where the refinement's fixed frame does not apply).
+
+        Shapes: clouds (B, N, 3) -> params (B, 10), m (B, k) int, probability (B, k)
+        """
+        arr = np.asarray(clouds, dtype=np.float32)
+        if arr.ndim != 3 or arr.shape[-1] != 3:
+            raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
+        if not getattr(self.model, "classifies_symmetry", False):
+            raise TypeError(f"{type(self.model).__name__} regresses m; it has no class probabilities")
+        x = torch.from_numpy(np.ascontiguousarray(self._resample(arr, seed)))
+        with thread_limit(1, blas=False, openmp=False), torch.inference_mode():
+            out = self.model(x)
+            pred = self.model.decode(out).double().numpy()
+            prob = mask_logits(out["m_logits"], self.model.support_m).softmax(-1).double()
+            top, idx = prob.topk(min(int(k), prob.shape[-1]), dim=-1)
+        return pred, (idx + 1).numpy(), top.numpy()
 
     def throughput(self, clouds: np.ndarray, refine: bool = False, repeats: int = 1) -> float:
         """Clouds per second of :meth:`predict` on these clouds (best of ``repeats``)."""

@@ -13,7 +13,9 @@ says how to make them again:
 
 ``default`` is the paper-preset regressor (60-minute budget from scratch: the paper split + 2 x 24,000
 extra objects with 1,536-point pools, scan-like augmentation on half the objects, random y / z flips);
-``industrial`` the industrial-preset one (900 s budget, augmentation on 60 % of the objects).
+``industrial`` the industrial-preset one (900 s budget, augmentation on 60 % of the objects); ``parts`` the
+regressor of csgfit's free-form bodies (the ``parts`` preset: polygons, stars, toothed discs with m up to 24,
+rounded and round sections, seen turned about z and at per-axis extent 1; 1,200 s budget).
 """
 from __future__ import annotations
 
@@ -42,6 +44,18 @@ RECIPES: dict[str, dict] = {
         },
         "train": {**_RUN, "data": "paper", "extra_data": ["paper_extra", "paper_extra2"], "seed": 4,
                   "time_budget": 3600.0, "augment": {"clean": 0.5, **_AUGMENT, "flips": True}},
+        "export": {"half": True},
+    },
+    "parts": {
+        "version": "1.0.0",
+        "datasets": {
+            # part bodies in csgfit's body frame: turned about z at random, per-axis extent 1
+            "parts": {"preset": "parts", "train": 20000, "test": 1000, "points": 512, "pool": 1536,
+                      "val_fraction": 0.05, "seed": 0, "ply": False, "spin": True, "box_normalize": True},
+        },
+        # no geometric term: its radial residual assumes the canonical phase and extent
+        "train": {**_RUN, "model_kwargs": {"geo_weight": 0.0}, "data": "parts", "extra_data": [], "seed": 0,
+                  "time_budget": 1200.0, "augment": {"clean": 0.4, **_AUGMENT, "flips": True}},
         "export": {"half": True},
     },
     "industrial": {

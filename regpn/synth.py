@@ -43,6 +43,9 @@ class SynthConfig:
     nonuniform: float = 0.0      # density gradient strength (0: area-uniform)
     rotate: bool = False         # random rotation of each object
     scale: bool = False          # random uniform scale in [0.5, 2]
+    spin: bool = False           # random turn about z (the phase of the m-fold section is not known at use)
+    box_normalize: bool = False  # centre on the bounding box and divide each axis by its half-extent (the frame
+    #                              csgfit's clusters are seen in: per-axis extent 1), after spin, before scale
     mesh_resolution: tuple[int, int] = field(default=(256, 128))
 
     def __post_init__(self):
@@ -97,6 +100,13 @@ def make_object(params: np.ndarray, cfg: SynthConfig, rng: np.random.Generator) 
         k = int(round(cfg.outliers * len(pts)))
         lo, hi = pts.min(0), pts.max(0)
         pts[rng.choice(len(pts), size=k, replace=False)] = rng.uniform(lo, hi, size=(k, 3))
+    if cfg.spin:
+        t = rng.uniform(0.0, 2.0 * np.pi)
+        c, sn = np.cos(t), np.sin(t)
+        pts = pts @ np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])
+    if cfg.box_normalize:
+        lo, hi = pts.min(0), pts.max(0)
+        pts = (pts - 0.5 * (lo + hi)) / np.maximum(0.5 * (hi - lo), 1e-12)
     if cfg.scale:
         pts = pts * rng.uniform(0.5, 2.0)
     if cfg.rotate:

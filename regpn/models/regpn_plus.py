@@ -8,22 +8,23 @@ import torch
 
 from ..losses import (TargetCodec, mask_logits, per_param_mse, radial_residual_loss, symmetry_classes,
                       symmetry_cross_entropy, symmetry_support)
-from ..params import EXPONENT_IDX, MAX_SYMMETRY, PARAM_NAMES, SCALE_IDX, SYMMETRY_IDX
+from ..params import EXPONENT_IDX, PARAM_NAMES, SCALE_IDX, SYMMETRY_IDX
 from . import register
 from .base import SupershapeRegressor, SymmetryCandidates
 from .layers import PAPER_HEAD_HIDDEN, HeadBank, PointNet2Encoder, resolve_backbone, scaled
 
-C = MAX_SYMMETRY
-# head order: m logits, M logits, the six exponents, a, b
-_HEAD_DIMS = [C, C] + [1] * len(EXPONENT_IDX) + [1] * len(SCALE_IDX)
+
+def _head_dims(c: int) -> list[int]:
+    """Head order: m logits, M logits, the six exponents, a, b."""
+    return [c, c] + [1] * len(EXPONENT_IDX) + [1] * len(SCALE_IDX)
 
 
 @register("regpn_plus")
 class RegPointNetPlus(SupershapeRegressor):
     """PointNet++ SSG backbone (shared with ``regpn``) and per-parameter heads, plus:
 
-    * m and M as 9-way classifications (class = value - 1; cross-entropy, optional label
-      smoothing; classes outside the preset's range are masked out),
+    * m and M as C-way classifications (class = value - 1, C = the preset's ``n_symmetry``: 9, or 24 for
+      ``parts``; cross-entropy, optional label smoothing; classes outside the preset's range are masked out),
     * the six exponents regressed in normalised log space (``TargetCodec(log_exponents=True)``:
       n = 15 vs 20 differs, n = 100 vs 105 barely does), a and b min-max (ignored when constant),
     * meridian input features [|p|, elevation, sin/cos azimuth] in SA1 (the clouds come in the
@@ -44,7 +45,7 @@ class RegPointNetPlus(SupershapeRegressor):
     exp_weight : weight of the exponent MSE
     label_smoothing : for the two cross-entropies
 
-    Output: ``{"m_logits": (B, 9), "M_logits": (B, 9), "exponents_norm": (B, 6), "scales_norm": (B, 2)}``;
+    Output: ``{"m_logits": (B, C), "M_logits": (B, C), "exponents_norm": (B, 6), "scales_norm": (B, 2)}``;
     exponents in the order n1, n2, n3, N1, N2, N3, log-normalised; scales a, b min-max normalised.
 
     Shapes: x (B, N, 3) -> the dict above
@@ -69,7 +70,8 @@ class RegPointNetPlus(SupershapeRegressor):
         self.exp_weight, self.label_smoothing = float(exp_weight), float(label_smoothing)
         self.codec = TargetCodec(self.preset, log_exponents=True)
         self.encoder = PointNet2Encoder(0, **bb, grouping=grouping, normalize=normalize, meridian=meridian)
-        self.heads = HeadBank(self.encoder.out_dim, head, _HEAD_DIMS, dropout)
+        self.C = C = self.preset.n_symmetry
+        self.heads = HeadBank(self.encoder.out_dim, head, _head_dims(C), dropout)
         support = [symmetry_support(*self.preset.bounds(PARAM_NAMES[i]), C) for i in SYMMETRY_IDX]
         # derived from the preset, so not part of the state dict
         self.register_buffer("support_m", torch.as_tensor(support[0]), persistent=False)
@@ -77,7 +79,7 @@ class RegPointNetPlus(SupershapeRegressor):
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         y = self.heads(self.encoder(x))
-        ne = len(EXPONENT_IDX)
+        ne, C = len(EXPONENT_IDX), self.C
         return {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C],
                 "exponents_norm": y[:, 2 * C:2 * C + ne], "scales_norm": y[:, 2 * C + ne:]}
 
@@ -120,6 +122,7 @@ class RegPointNetPlus(SupershapeRegressor):
         pm = mask_logits(out["m_logits"], self.support_m).softmax(-1)
         pM = mask_logits(out["M_logits"], self.support_M).softmax(-1)
         joint = (pm.unsqueeze(2) * pM.unsqueeze(1)).flatten(1)  # (B, C*C), index = cm * C + cM
+        C = self.C
         K = min(k * k, int(self.support_m.sum()) * int(self.support_M.sum()))
         scores, flat = joint.topk(K, dim=-1)
         pairs = torch.stack([flat // C + 1, flat % C + 1], dim=-1)
@@ -146,4 +149,4 @@ class RegPointNetPlus(SupershapeRegressor):
 
     def _accuracy(self, logits, support, values) -> float:
         pred = mask_logits(logits.detach(), support).argmax(-1)
-        return float((pred == symmetry_classes(values, C)).float().mean())
+        return float((pred == symmetry_classes(values, self.C)).float().mean())

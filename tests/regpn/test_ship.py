@@ -21,6 +21,10 @@ def test_recipe_is_the_shipped_weights_record(name):
     meta = json.loads((WEIGHTS_DIR / f"{name}.json").read_text())
     r = resolve_recipe(name)
     t = r["train"]
+    # generator fields added after the weights were made are recorded at their defaults (spin, box_normalize)
+    defaults = _plain_synth_defaults()
+    for ds in meta["recipe_config"]["datasets"].values():
+        ds["config"] = {**defaults, **ds["config"]}
     assert meta["recipe"] == name and meta["recipe_config"] == r and meta["version"] == r["version"]
     assert meta["data_seeds"] == {k: v["seed"] for k, v in r["datasets"].items()}
     # what the training run recorded (before the recipes existed) is what the recipe sets
@@ -34,6 +38,14 @@ def test_recipe_is_the_shipped_weights_record(name):
     assert {k: tc[k] for k in ("epochs", "batch", "lr", "threads", "time_budget")} == \
         {k: t[k] for k in ("epochs", "batch", "lr", "threads", "time_budget")}
     assert meta["total_train_seconds"] <= t["time_budget"]
+
+
+def _plain_synth_defaults() -> dict:
+    from dataclasses import asdict
+
+    from regpn.synth import SynthConfig
+
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(SynthConfig()).items()}
 
 
 def test_default_recipe_data_sets():
