@@ -170,8 +170,9 @@ PRESET_TABLE: dict[str, dict] = {
     },
     "parts": {
         # Free-form part bodies seen in their extrusion frame (csgfit's body hypothesis): regular polygon
-        # prisms, stars, lobed / toothed discs with up to 24 sides / points / teeth, rounded rectangles and
-        # round bodies; flat caps (prisms, plates) or a rounded profile (domes, rounded blocks).
+        # prisms, stars, lobed / toothed discs with up to 24 sides / points / teeth and rounded rectangles;
+        # flat caps (prisms, plates) or a rounded profile (domes, rounded blocks). No round sections: every m
+        # draws a circle, and a circle labelled m = 4 taught the network that a 12-gon (nearly round) is 4-fold.
         "families": {
             "polygon": {
                 "weight": 0.3,
@@ -196,12 +197,6 @@ PRESET_TABLE: dict[str, dict] = {
             "rounded": {
                 "weight": 0.2,
                 "m": ("const", 4), "n1": ("log", 2.5, 20.0), "n2": ("same", "n1"), "n3": ("same", "n1"),
-                "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
-                "a": ("const", 1.0), "b": ("const", 1.0),
-            },
-            "round": {
-                "weight": 0.1,
-                "m": ("const", 4), "n1": ("const", 2.0), "n2": ("const", 2.0), "n3": ("const", 2.0),
                 "M": ("const", 4), "N1": ("log", 2.5, 110.0), "N2": ("same", "N1"), "N3": ("same", "N1"),
                 "a": ("const", 1.0), "b": ("const", 1.0),
             },

@@ -15,7 +15,7 @@ says how to make them again:
 extra objects with 1,536-point pools, scan-like augmentation on half the objects, random y / z flips);
 ``industrial`` the industrial-preset one (900 s budget, augmentation on 60 % of the objects); ``parts`` the
 regressor of csgfit's free-form bodies (the ``parts`` preset: polygons, stars, toothed discs with m up to 24,
-rounded and round sections, seen turned about z and at per-axis extent 1; 1,200 s budget).
+rounded sections, seen turned about z and at per-axis extent 1; 1,200 s budget).
 """
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ RECIPES: dict[str, dict] = {
         "export": {"half": True},
     },
     "parts": {
-        "version": "1.0.0",
+        "version": "1.1.0",
         "datasets": {
             # part bodies in csgfit's body frame: turned about z at random, per-axis extent 1
             "parts": {"preset": "parts", "train": 20000, "test": 1000, "points": 512, "pool": 1536,
