@@ -169,6 +169,7 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
         out, check, retried = _guarded(chain, result.output, int(seed))
     build = out.build
     metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
+    metrics["body"] = _body_metrics(out.fits, build.tree)
     timings = dict(result.timings)
     timings["total"] = time.perf_counter() - t0
     file = c.source if isinstance(cloud, (str, os.PathLike)) else None
@@ -210,6 +211,18 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "retried": retried, "verdict": verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
     }
+
+
+def _body_metrics(fits, tree) -> dict | None:
+    """What decided the part's free-form body (None when none was offered): each offered body (``offered``:
+    its points, the winning start, its m, the measured harmonic's m, the body regressor's top m values and
+    probabilities), whether the tree kept one (``in_tree``) and the kept body's m."""
+    offered = [f.info for f in fits if f.segment == -1 and f.info]
+    if not offered:
+        return None
+    kept = [p for p in tree.primitives() if p.name == "body"]
+    return {"offered": offered, "in_tree": bool(kept),
+            "m": int(round(float(kept[0].shape[0]))) if kept and kept[0].shape is not None else None}
 
 
 def _guarded(chain, out, seed: int):

@@ -16,7 +16,9 @@ from csgfit.scenes import make_scene, scan_scene
 
 HERE = Path(__file__).resolve().parent
 #: file name -> (scene template, scene seed)
-EXAMPLES = {"flange.ply": ("flange", 0), "bracket.ply": ("l_bracket", 0), "plate_holes.ply": ("plate_holes", 5)}
+EXAMPLES = {"flange.ply": ("flange", 0), "bracket.ply": ("l_bracket", 0), "plate_holes.ply": ("plate_holes", 5),
+            # parts whose body is one free-form supershape (csgfit.freeform_parts): a hex nut and a 5-point knob
+            "hex_nut.ply": ("polygon_prism", 2010), "star_knob.ply": ("star_knob", 2001)}
 N_POINTS = 20000
 
 

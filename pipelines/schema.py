@@ -67,6 +67,7 @@ def _str(default, choices, doc) -> Param:
 
 _PRIMITIVE_KINDS = ("plane", "cylinder", "sphere", "cone", "torus")
 _STARTS = ("regressor", "box", "cylinder", "sphere", "rounded_box")
+_BODY_STARTS = ("regressor", "symmetry", "rounded_box")
 
 TOP_LEVEL: dict[str, Param] = {
     "name": Param("str", None, "pipeline name (default: the file name without .yaml)"),
@@ -128,6 +129,11 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
                                  item=_str("regressor", _STARTS, "start"), length=(1, 5)),
             "refine_steps": _int(60, 0, 10_000, "refinement iterations per start (0: no refinement)"),
             "exponent_max": _float(100.0, 2.0, 1000.0, "upper bound of every exponent n (keeps boxes bounded)"),
+            "body_weights": Param("str", "parts", "regressor of the part's free-form body (its symmetry m): a "
+                                  "shipped name or a path to a .pt file; '' for none"),
+            "body_starts": Param("list", ["regressor", "symmetry", "rounded_box"], "starts of the part's body: "
+                                 "the body regressor's m values, the measured symmetry harmonic, the rounded box",
+                                 item=_str("regressor", _BODY_STARTS, "start"), length=(1, 3)),
         },
         "templates_only": {
             "multi_start": Param("list", ["box", "cylinder", "sphere"], "template shapes to fit",

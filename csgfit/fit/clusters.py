@@ -13,7 +13,7 @@ import numpy as np
 
 from pipelines.schema import defaults
 
-from .body import body_indices, fit_body, is_template_like
+from .body import body_indices, fit_body, is_template_like, without_bosses
 from .supershape_fit import FitResult, fit_primitive, load_regressor
 
 __all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
@@ -37,6 +37,8 @@ class FitConfig:
     multi_start: tuple[str, ...] = _D["multi_start"]
     refine_steps: int = _D["refine_steps"]
     exponent_max: float = _D["exponent_max"]
+    body_weights: str | None = _D["body_weights"]
+    body_starts: tuple[str, ...] = _D["body_starts"]
     # loop constants (not pipeline settings)
     min_free_frac: float = 0.02  # smaller clusters are fillets and edge slivers
     max_free: int = 6
@@ -52,6 +54,7 @@ class ClusterFit:
     segment: int
     result: FitResult
     indices: np.ndarray
+    info: dict | None = None  # the body's: what decided it (csgfit.fit.body.fit_body)
 
 
 def clusters_to_fit(segments, n_points: int, config: FitConfig) -> list[int]:
@@ -82,10 +85,17 @@ def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitCo
                             exponent_max=config.exponent_max, regressor_points=config.n_points)
         fits.append(ClusterFit(i, res, idx))
     if len(segments) >= config.body_min_segments:
+        body_regressor = load_regressor(str(config.body_weights)) if use_regressor and config.body_weights \
+            else None
         idx = body_indices(segments)
-        res = fit_body(P[idx], Nn[idx], regressor=regressor, seed=seed, noise=noise_sigma,
-                       max_points=config.fit_points, max_nfev=config.refine_steps,
-                       exponent_max=config.exponent_max, regressor_points=config.n_points) if len(idx) else None
-        if res is not None and not is_template_like(res.primitive):
-            fits.append(ClusterFit(-1, res, idx))
+        # the outline, and (when it has bosses) the outline without them: the assembly keeps what pays
+        for points_of, sub in (("outline", idx), ("outline without bosses", without_bosses(P, segments, idx))):
+            if sub is None or len(sub) == 0:
+                continue
+            res, info = fit_body(P[sub], Nn[sub], regressor=regressor, body_regressor=body_regressor,
+                                 starts=config.body_starts, seed=seed, noise=noise_sigma,
+                                 max_points=config.fit_points, max_nfev=config.refine_steps,
+                                 exponent_max=config.exponent_max, regressor_points=config.n_points)
+            if res is not None and not is_template_like(res.primitive):
+                fits.append(ClusterFit(-1, res, sub, {"points": points_of, **info}))
     return tuple(fits)

@@ -57,7 +57,8 @@ class FitResult:
 def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
                   noise: float | None = None, max_points: int = 1024, max_nfev: int | None = None,
                   exponent_max: float = 100.0, regressor_points: int = 512, name: str = "",
-                  frame=None, extra_starts=()) -> FitResult:
+                  frame=None, extra_starts=(), fit_index=None, polish: int = 0,
+                  polish_nfev: int | None = None) -> FitResult:
     """Fit the best single primitive to a cluster.
 
     Parameters
@@ -78,6 +79,9 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     regressor_points : points fed to the regressor (farthest point resampled; the model was trained on 512).
     frame : (3, 3), optional: the frame the regressor and the templates see the cluster in (default its PCA).
     extra_starts : further :class:`Start` objects refined beside the others.
+    fit_index : (K,) indices of the points the refinement uses instead of ``max_points`` resampled ones.
+    polish, polish_nfev : the ``polish`` best refined starts are refined ``polish_nfev`` more evaluations each
+        (a many-start fit, such as a part's body, spends its budget on the promising ones).
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
@@ -86,16 +90,27 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
         raise ValueError(f"fit_primitive needs at least 4 points, got {len(p)}")
     diag = float(np.linalg.norm(p.max(0) - p.min(0))) or 1.0
     sigma = float(noise) if noise else 2e-3 * diag
-    fit_pts = resample(p, max_points, seed) if len(p) > max_points else p
+    if fit_index is not None:
+        fit_pts = p[np.asarray(fit_index)]
+    else:
+        fit_pts = resample(p, max_points, seed) if len(p) > max_points else p
     starts = fit_starts(p, normals, hint=hint, kinds=kinds, regressor=regressor, seed=seed,
                         regressor_points=regressor_points, frame=frame) + list(extra_starts)
-    best, total = None, 0
+    best, total, done = None, 0, []
+    f_scale = max(sigma, 1e-4 * diag)
     for start in starts:
-        res = refine(fit_pts, start, f_scale=max(sigma, 1e-4 * diag), max_nfev=max_nfev,
-                     exponent_max=exponent_max)
+        res = refine(fit_pts, start, f_scale=f_scale, max_nfev=max_nfev, exponent_max=exponent_max)
         total += res[2]
+        done.append((res[0], res[1], start.source))
         if best is None or res[1] < best[1] * (1 - 1e-9):
             best = (res[0], res[1], res[2], start.source)
+    if polish > 0 and polish_nfev:
+        order = sorted(range(len(done)), key=lambda i: (done[i][1], i))[:polish]  # stable: ties by start order
+        for i in order:
+            res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=polish_nfev, exponent_max=exponent_max)
+            total += res[2]
+            if res[1] < best[1] * (1 - 1e-9):
+                best = (res[0], res[1], res[2], done[i][2])
     fitted: Start = best[0]
     resid = radial_residual(p, fitted)
     rmse = float(np.sqrt(np.mean(resid ** 2)))

@@ -37,6 +37,9 @@ fit:
                             # rounded box beside the regressor: benchmarks/results/cluster_starts.md)
   refine_steps: 60          # refinement iterations per start (0 = regressor output only)
   exponent_max: 100.0       # bound on every exponent n: unbounded n runs off (CSG_NOTES lesson 5)
+  body_weights: parts       # regressor of the part's free-form body (hex nuts, star knobs, gears): its m
+  body_starts: [regressor, symmetry, rounded_box]   # the body regressor's top m values, the measured
+                            # symmetry harmonic, the rounded box (benchmarks/results/supershape_parts.md)
 
 assemble:
   stage: greedy_labelled

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from csgfit import fit_primitives
-from csgfit.fit.body import extrusion_frame, fit_body, symmetry_count
+from csgfit.fit.body import (body_indices, extrusion_frame, fit_body, section_centre, symmetry_count,
+                             without_bosses)
 from csgfit.freeform_parts import polygon_params
 from csgfit.geometry import sample_surface
 from csgfit.primitives import Primitive
@@ -36,12 +37,64 @@ def test_star_and_gear_counts_and_a_round_body_has_none():
     assert symmetry_count(pts, nrm, extrusion_frame(pts, nrm)[0])[0] == 0
 
 
-def test_fit_body_finds_m_beyond_the_regressor_classes():
-    """m = 12 (the shipped regressor knows 1 ... 9): the symmetry start wins; measured rmse 0.02 % of the diagonal."""
+def test_fit_body_finds_m_from_the_harmonic_alone():
+    """m = 12 without any regressor: the symmetry start wins; measured rmse 0.02 % of the diagonal."""
     prim, pts, nrm = _body_points(polygon_params(12), [20.0, 20.0, 6.0])
-    res = fit_body(pts, nrm, regressor=None)
+    res, info = fit_body(pts, nrm, regressor=None)
     assert res.primitive.shape[0] == 12 and res.source.startswith("symmetry-12")
+    assert info["symmetry_m"] == 12 and info["m"] == 12 and info["m_from"] == ["symmetry"]
     assert res.rmse < 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0)))
+
+
+@pytest.fixture(scope="module")
+def body_regressor():
+    from csgfit.fit import load_regressor
+
+    return load_regressor("parts")
+
+
+@pytest.mark.parametrize("shape, m", [(None, 12), ([7, 2.2, 8.0, 8.0, 4, 100, 100, 100, 1, 1], 7)])
+def test_the_body_regressor_alone_decides_m(body_regressor, shape, m):
+    """Harmonic off: the shipped parts regressor's m (measured probability 0.55 for the 12-gon, 0.99 for the
+    7-star) wins; with neither (template starts only) the body stays a rounded 4-fold shape: the gap it closes."""
+    shape = polygon_params(12) if shape is None else shape
+    _, pts, nrm = _body_points(shape, [20.0, 20.0, 6.0])
+    res, info = fit_body(pts, nrm, body_regressor=body_regressor, starts=("regressor", "rounded_box"))
+    assert info["regressor_m"][0] == m and info["regressor_p"][0] > 0.4
+    assert info["m"] == m and info["m_from"] == ["regressor"] and info["symmetry_m"] == 0
+    assert res.rmse < 2e-3 * float(np.linalg.norm(np.ptp(pts, axis=0)))
+    res0, info0 = fit_body(pts, nrm, body_regressor=body_regressor, starts=("rounded_box",))
+    assert info0["m"] == 4 and info0["m_from"] == [] and res0.rmse > 3 * res.rmse
+
+
+def test_section_centre_of_an_odd_outline_is_its_axis():
+    """A pentagon's bounding box is off its centre by a tenth of its radius; the side points' centroid is not."""
+    prim, pts, nrm = _body_points(polygon_params(5), [20.0, 20.0, 6.0])
+    frame, _ = extrusion_frame(pts, nrm)
+    off = (section_centre(pts, nrm, frame) - prim.translation) @ frame
+    q = (pts - prim.translation) @ frame
+    box_off = 0.5 * (q.min(0) + q.max(0))
+    assert np.linalg.norm(off[:2]) < 0.15 and np.linalg.norm(box_off[:2]) > 1.0, (off, box_off)  # mm
+
+
+def test_without_bosses_drops_the_boss_and_its_cap():
+    scene = make_scene("star_knob", 2001, random_pose=True)
+    pts, nrm = scan_scene(scene, n_points=12000, seed=1)
+    from csgfit.segmentation import segment
+
+    seg = segment(pts, nrm, seed=0)
+    segs, pts = seg.segments, seg.points  # segment indices are into the segmentation's (down-sampled) points
+    idx = body_indices(segs)
+    sub = without_bosses(pts, segs, idx)
+    bosses = [s for s in segs if s.kind == "cylinder" and s.convex and s.params.arc_coverage >= 0.75]
+    assert len(bosses) == 1 and sub is not None
+    boss = bosses[0].params
+    assert not np.isin(bosses[0].indices, sub).any()
+    dropped = [s for s in segs if s.kind == "plane" and np.isin(s.indices, idx).all() and not np.isin(s.indices, sub).any()]
+    assert len(dropped) == 1  # the boss's top cap, within its radius
+    d = pts[dropped[0].indices] - boss.point_on_axis
+    assert np.all(np.linalg.norm(d - np.outer(d @ boss.axis, boss.axis), axis=1) <= 1.02 * boss.radius)
+    assert without_bosses(pts, [s for s in segs if not (s.kind == "cylinder" and s.convex)], idx) is None
 
 
 def test_hex_nut_is_one_prism_minus_a_bore():
@@ -54,3 +107,33 @@ def test_hex_nut_is_one_prism_minus_a_bore():
     assert kinds[0] == "supershape" and fit.tree.n_primitives == 2, fit.tree.expression()
     assert int(round(fit.tree.primitives()[0].shape[0])) == 6
     assert fit.metrics["verdict"] == "good"
+    body = fit.metrics["body"]
+    assert body["in_tree"] and body["m"] == 6 and body["offered"][0]["regressor_m"][0] == 6
+
+
+def test_star_knob_is_a_star_plus_a_boss_minus_a_bore():
+    """Before the boss-free body (and a start sized to the star's points) this knob came out as 16 primitives."""
+    scene = make_scene("star_knob", 2001, random_pose=True)  # m = 5
+    pts, nrm = scan_scene(scene, n_points=12000, seed=1)
+    fit = fit_primitives(np.hstack([pts, nrm]), seed=0, threads=2)
+    kinds = sorted(p.kind for p in fit.tree.primitives())
+    assert kinds == ["cylinder", "cylinder", "supershape"], fit.tree.expression()
+    assert fit.metrics["body"]["m"] == 5 and fit.metrics["verdict"] == "good"
+
+
+def test_a_dome_takes_its_revolution_axis():
+    """A round dome's normals are neither along nor across its axis (share < 0.8): the axis comes from the line
+    its normal lines meet. Before, the frame's z lay across the dome (a scale of 31 along the 18 mm height)."""
+    prim, pts, nrm = _body_points([4, 2, 2, 2, 4, 3.0, 3.0, 3.0, 1, 1], [30.0, 30.0, 18.0])
+    frame, share = extrusion_frame(pts, nrm)
+    assert share < 0.8 and abs(float(frame[:, 2] @ prim.matrix[:, 2])) > np.cos(np.radians(1.0))
+
+
+def test_polish_spends_more_on_the_best_starts_and_never_loses():
+    from csgfit.fit import fit_primitive
+
+    _, pts, nrm = _body_points([5, 2.3, 7.9, 7.9, 4, 100, 100, 100, 1, 1], [20.0, 20.0, 5.0])
+    plain = fit_primitive(pts, nrm, kinds=["rounded_box", "box"], regressor=None, max_nfev=20, max_points=256)
+    polished = fit_primitive(pts, nrm, kinds=["rounded_box", "box"], regressor=None, max_nfev=20, max_points=256,
+                             polish=1, polish_nfev=120)
+    assert polished.evaluations > plain.evaluations and polished.rmse <= plain.rmse

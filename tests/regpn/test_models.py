@@ -268,3 +268,17 @@ def test_radial_residual_loss_and_geo_term():
     loss, parts = geo_only.loss(out, t, x)
     g = torch.autograd.grad(loss - parts["ce_m"] - parts["ce_M"], out["exponents_norm"])[0]
     assert float(g.abs().sum()) > 0
+
+
+def test_parts_preset_classifier_has_24_classes():
+    model = _tiny("regpn_plus", preset="parts").eval()
+    x, t = _batch(preset="parts")
+    with torch.no_grad():
+        out = model(x)
+        p = model.decode(out)
+        cand = model.topk_symmetry(out, 3)
+        _, parts = model.loss(out, t, x)
+    assert out["m_logits"].shape[-1] == 24 and model.C == 24
+    assert torch.all(p[:, 4] == 4) and bool(((p[:, 0] >= 3) & (p[:, 0] <= 24)).all())
+    assert bool((cand.pairs[..., 0] <= 24).all()) and torch.all(cand.pairs[..., 1] == 4)
+    assert np.isfinite(parts["loss"])

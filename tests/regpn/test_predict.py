@@ -72,3 +72,18 @@ def test_single_cloud_result_does_not_depend_on_torch_threads(clouds):
     finally:
         torch.set_num_threads(n0)
     assert np.array_equal(a, b)
+
+
+def test_predict_symmetry_gives_the_top_classes_with_probabilities():
+    torch.manual_seed(0)
+    model = build_model("regpn_plus", preset="parts", **TINY).eval()
+    reg = Regressor(model, "parts")
+    clouds = np.random.default_rng(0).normal(size=(3, 700, 3)).astype(np.float32)
+    pred, ms, probs = reg.predict_symmetry(clouds, k=3)
+    assert pred.shape == (3, 10) and ms.shape == probs.shape == (3, 3)
+    assert np.all((ms >= 3) & (ms <= 24)) and np.all(np.diff(probs, axis=1) <= 0) and np.all(probs.sum(1) <= 1 + 1e-9)
+    again = reg.predict_symmetry(clouds, k=3)
+    np.testing.assert_array_equal(again[1], ms)  # seeded resample, eval mode
+    regressing = Regressor(build_model("regpn", preset="paper", **TINY).eval(), "paper")
+    with pytest.raises(TypeError):
+        regressing.predict_symmetry(clouds)

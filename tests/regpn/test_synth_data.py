@@ -86,3 +86,34 @@ def test_generate_split_object_seeds_independent_of_chunking():
     params = generate_split(cfg, 70, 5, "train")["params"]
     one = make_object(params[69], cfg, object_rng(5, "train", 69)).astype(np.float32)
     np.testing.assert_array_equal(a[69], one)
+
+
+def test_spin_and_box_normalize_give_csgfits_cluster_frame():
+    """A pentagon prism turned about z at random and scaled to per-axis half-extent 1 around its box centre; the
+    spin changes the section's phase, not the surface (the turn about z is undone by the seeded angle)."""
+    from regpn import supershape as ss
+
+    p = np.array([5, 40.0, 40.0, 40.0, 4, 100.0, 100.0, 100.0, 1, 1])
+    cfg = SynthConfig(preset="parts", points=1500, spin=True, box_normalize=True)
+    a = make_object(p, cfg, object_rng(3, "test", 0))
+    np.testing.assert_allclose(a.min(0), -1.0, atol=1e-9)
+    np.testing.assert_allclose(a.max(0), 1.0, atol=1e-9)
+    b = make_object(p, cfg, object_rng(3, "test", 1))
+    plain = make_object(p, SynthConfig(preset="parts", points=1500), object_rng(3, "test", 0))
+    ang = lambda q: np.sort(np.arctan2(q[:, 1], q[:, 0])[np.argsort(-np.hypot(q[:, 0], q[:, 1]))[:5]] % (2 * np.pi / 5))
+    assert not np.allclose(ang(a), ang(b), atol=0.05)  # two objects, two phases
+    assert np.max(np.abs(ss.inside_outside(plain, p))) < 1e-5  # without the options: the supershape itself
+    np.testing.assert_array_equal(make_object(p, cfg, object_rng(3, "test", 0)), a)  # seeded
+
+
+def test_parts_preset_needs_24_symmetry_classes():
+    from regpn.params import MAX_SYMMETRY, get_preset
+
+    parts = get_preset("parts")
+    assert parts.n_symmetry == 24 and parts.bounds("m") == (3.0, 24.0) and parts.bounds("M") == (4.0, 4.0)
+    assert get_preset("paper").n_symmetry == get_preset("industrial").n_symmetry == MAX_SYMMETRY == 9
+    params, fam = parts.sample(2000, np.random.default_rng(0))
+    names = parts.family_names()
+    star = params[fam == names.index("star")]
+    assert star[:, 0].max() <= 12 and np.all(star[:, 1] <= 4.0) and np.all(star[:, 2] >= 4.0)
+    assert np.all(params[fam == names.index("rounded"), 0] == 4)
