@@ -23,9 +23,12 @@ demo: install
 test: install
 	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 tests
 
-# The shipped regpn/weights/default.pt from nothing (data sets in data/, the run in runs/; a re-run resumes).
+# The shipped regpn/weights/{default,industrial,parts}.pt from nothing (data sets in data/, the runs in runs/; a
+# re-run resumes). About 60 + 15 + 20 minutes of training on 2 cores, plus the data sets.
 weights: install
 	.venv/bin/regpn ship --recipe default
+	.venv/bin/regpn ship --recipe industrial
+	.venv/bin/regpn ship --recipe parts
 
 clean:
 	rm -rf out build *.egg-info

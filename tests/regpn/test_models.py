@@ -228,14 +228,18 @@ def test_symmetry_cross_entropy_support_and_smoothing():
     assert list(symmetry_support(3, 8)) == [False, False, True, True, True, True, True, True, False]
 
 
-def test_industrial_preset_masks_symmetry_classes():
-    model = _tiny("regpn_plus", preset="industrial").eval()
-    x, t = _batch(preset="industrial")
+def _decoded(preset):
+    """A tiny regpn_plus of ``preset`` on a fixed batch: (model, forward output, decoded, top-3 pairs, loss parts)."""
+    model = _tiny("regpn_plus", preset=preset).eval()
+    x, t = _batch(preset=preset)
     with torch.no_grad():
         out = model(x)
-        p = model.decode(out)
-        cand = model.topk_symmetry(out, 3)
         _, parts = model.loss(out, t, x)
+        return model, out, model.decode(out), model.topk_symmetry(out, 3), parts
+
+
+def test_industrial_preset_masks_symmetry_classes():
+    _, _, p, cand, parts = _decoded("industrial")
     assert torch.all(p[:, 4] == 4) and bool(((p[:, 0] >= 3) & (p[:, 0] <= 8)).all())
     assert cand.pairs.shape[1] == 6 and torch.all(cand.pairs[..., 1] == 4)  # 6 m classes x 1 M class
     assert parts["ce_M"] == pytest.approx(0.0, abs=1e-6)
@@ -271,13 +275,7 @@ def test_radial_residual_loss_and_geo_term():
 
 
 def test_parts_preset_classifier_has_24_classes():
-    model = _tiny("regpn_plus", preset="parts").eval()
-    x, t = _batch(preset="parts")
-    with torch.no_grad():
-        out = model(x)
-        p = model.decode(out)
-        cand = model.topk_symmetry(out, 3)
-        _, parts = model.loss(out, t, x)
+    model, out, p, cand, parts = _decoded("parts")
     assert out["m_logits"].shape[-1] == 24 and model.C == 24
     assert torch.all(p[:, 4] == 4) and bool(((p[:, 0] >= 3) & (p[:, 0] <= 24)).all())
     assert bool((cand.pairs[..., 0] <= 24).all()) and torch.all(cand.pairs[..., 1] == 4)

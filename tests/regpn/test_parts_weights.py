@@ -1,10 +1,11 @@
 """The third shipped regressor (regpn/weights/parts.pt, `parts` preset: csgfit's free-form part bodies, seen turned
 about z and at per-axis extent 1) on a freshly generated parts test set (seed never used in training).
 
-Measured on this set (300 clouds, seed 4343) with the parts weights: top-1 m on the sided families (polygons,
-stars, toothed discs) with m <= 12 0.94 (1.0.0), the training set's most common m 0.08; m 13 ... 24 is harder at
-512 points (top-1 0.28, top-3 0.77): csgfit tries the top 3 and its measured harmonic beside them. The thresholds
-below are on the first 200 clouds.
+Measured on this set (300 clouds, seed 4343) with the parts 1.1.0 weights: top-1 m on the sided families
+(polygons, stars, toothed discs) with m <= 12 0.940 (top-3 0.987), the training set's most common m 0.08; m 13 ... 24
+is harder at 512 points (top-1 0.31, top-3 0.75): csgfit tries the top 3 and its measured harmonic beside them.
+On the first 200 clouds (the test's): top-1 0.939 for m <= 12, top-3 0.887 over all sided ones; every rounded
+rectangle m = 4.
 """
 from __future__ import annotations
 
