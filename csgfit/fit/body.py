@@ -202,8 +202,8 @@ def fit_body(points, normals, *, regressor=None, body_regressor=None, starts=BOD
              noise: float | None = None, max_points: int = 256, max_nfev: int = 60, exponent_max: float = 100.0,
              regressor_points: int = 512) -> tuple[FitResult | None, dict]:
     """The best single free-form supershape for a part's outward points (see the module docstring) and what
-    decided it: ``{"start": winning start, "m": its m, "m_from": who proposed that m ("regressor", "symmetry";
-    empty when a template won), "symmetry_m": the harmonic's m (0: none stands out), "regressor_m": the body
+    decided it: ``{"start": winning start, "m": its m, "m_from": who proposed that m ("regressor": the body
+    regressor or the clusters' one, "symmetry": the harmonic; empty when a template won), "symmetry_m": the harmonic's m (0: none stands out), "regressor_m": the body
     regressor's top m values, "regressor_p": their probabilities}``; (None, {}) when there are too few points.
 
     regressor : the clusters' regressor (canonical frame; its start is offered as for any cluster) or None.
@@ -253,7 +253,10 @@ def fit_body(points, normals, *, regressor=None, body_regressor=None, starts=BOD
                         fit_index=_balanced(p, n, R, max_points, seed), polish=2, polish_nfev=3 * max_nfev)
     info["start"], info["m"] = res.source, int(round(float(res.primitive.shape[0])))
     # who proposed the winning m: the regressor and / or the harmonic; [] for a template's m = 4
-    info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []
+    if res.source == "regressor":  # the clusters' regressor (canonical frame, m <= 9) proposed it
+        info["m_from"] = ["regressor"] + (["symmetry"] if info["symmetry_m"] == info["m"] else [])
+    else:
+        info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []
     return res, info
 
 
