@@ -125,7 +125,8 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     penalty = cfg.size_penalty * surface_weight
     res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam_width,
                  max_steps=cfg.max_primitives, intersection=cfg.intersection, min_gain=cfg.min_gain * surface_weight,
-                 boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components)
+                 boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components,
+                 groups=np.array([0 if getattr(c.primitive, "name", "") == "body" else -1 for c in cands], int))
     timings["search"] = time.perf_counter() - t2
 
     t3 = time.perf_counter()

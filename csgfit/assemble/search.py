@@ -36,8 +36,12 @@ class SearchResult:
 
 def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np.ndarray, *,
            penalty: float, beam: int = 3, max_steps: int = 48, intersection: bool = True,
-           boxes: np.ndarray | None = None, split: bool = True, min_gain: float = 0.0) -> SearchResult:
+           boxes: np.ndarray | None = None, split: bool = True, min_gain: float = 0.0,
+           groups: np.ndarray | None = None) -> SearchResult:
     """Find a low-objective sequence.
+
+    ``groups`` (K,) int: candidates of one group >= 0 are alternatives (the variants of a part's body): a
+    sequence uses at most one of them. -1: no group.
 
     ``min_gain``: a beam step counts as progress (resetting the patience) only when it lowers the best
     objective by more than this (objective units; 0: any gain above rounding).
@@ -66,7 +70,7 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
             cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
             sub = inside[np.ix_(comp, np.nonzero(cols)[0])]
             res = _search_component(sub, labels[cols], weight[cols], roles[comp], penalty, beam, max_steps,
-                                    intersection, min_gain)
+                                    intersection, min_gain, groups=None if groups is None else groups[comp])
             steps.extend((op, int(comp[k])) for op, k in res[0])
             err += res[1]
     # samples of components that stay empty still count when labelled inside (already in res[1])
@@ -112,8 +116,17 @@ def box_components(boxes: np.ndarray) -> list[np.ndarray]:
 
 
 # ------------------------------------------------------------------------------------------------
+def _blocked(steps, groups) -> set:
+    """Candidates a sequence may not add: those it uses and the other members of their groups."""
+    used = {k for _, k in steps}
+    if groups is None:
+        return used
+    taken = {int(groups[k]) for k in used if groups[k] >= 0}
+    return used | {int(j) for j in np.flatnonzero(np.isin(groups, list(taken)))} if taken else used
+
+
 def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, min_gain=0.0,
-                      patience=3):
+                      patience=3, groups=None):
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)
     err0 = float(np.sum(weight[labels]))
@@ -126,7 +139,7 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
         # cavities are cut); the best state seen so far is the answer
         proposals = []
         for obj, err, steps, state in beam_set:
-            used = {k for _, k in steps}
+            used = _blocked(steps, groups)
             for op, k, gain in _best_moves(Cf, signed, state, roles, used, beam, bool(steps), intersection):
                 proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),)))
         if not proposals:
@@ -152,13 +165,13 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
     if not best[2]:
         return [], err0
     steps = _prune(C, labels, weight, list(best[2]), penalty)
-    steps = _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection)
+    steps = _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, groups=groups)
     steps = _reorder(C, labels, weight, steps, penalty)
     steps = _prune(C, labels, weight, steps, penalty)
     return steps, _error(C, labels, weight, steps)
 
 
-def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, rounds: int = 32):
+def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, rounds: int = 32, groups=None):
     """Insert the best step at the best position (not only at the end) while that lowers the objective,
     pruning after each insertion.
 
@@ -190,7 +203,7 @@ def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersecti
             else:
                 f1 = np.where(c, f1, f0)
             suffix[j] = (f0.copy(), f1.copy())
-        used = {k for _, k in steps}
+        used = _blocked(steps, groups)
         best = (penalty, None)
         for j in range(len(steps) + 1):
             g0, g1 = suffix[j]

@@ -2,14 +2,16 @@
 twenty facets): the "one supershape" hypothesis beside the "k boxes and cylinders" one.
 
 The body's points are those of the part's outline: every segment except the holes (concave cylinders, cones
-and tori going at least half way round, concave spheres). They are fitted in the part's extrusion frame --
-local z along the direction that the most normals are parallel or perpendicular to, as the regressor was
-trained -- from the regressor's prediction, the rounded-box template and *symmetry starts*: the dominant
-harmonic of the side points' radius around the axis counts the sides, points, lobes or teeth (which least
-squares cannot find by itself) and gives their phase. The assembly then decides between this one candidate
-and the per-face ones by its objective (label error + size penalty): the body is kept only where it explains
-the scan at least as well at fewer primitives. A body that is only a box, a cylinder or a sphere
-(:func:`is_template_like`) is not offered: the exact kinds describe those.
+and tori going at least half way round, concave spheres); where the part has bosses (convex cylinders), the
+outline without them is a second body (:func:`without_bosses`). They are fitted in the part's extrusion frame --
+local z along the direction that the most normals are parallel or perpendicular to (a dome: the axis its
+normal lines meet), as the body regressor (``parts`` weights) was trained -- from that regressor's top m values,
+the rounded-box template and *symmetry starts*: the dominant harmonic of the side points' radius around the axis
+counts the sides, points, lobes or teeth (which least squares cannot find by itself) and gives their phase for
+every m tried. A body with flat caps is offered once more with an exact prism profile (:func:`flat_capped`).
+The assembly then decides between these candidates and the per-face ones by its objective (label error + size
+penalty): a body is kept only where it explains the scan at least as well at fewer primitives. A body that is
+only a box, a cylinder or a sphere (:func:`is_template_like`) is not offered: the exact kinds describe those.
 """
 from __future__ import annotations
 
@@ -19,15 +21,16 @@ from regpn.params import TEMPLATES
 
 from ..geometry import frame_from_two
 from .normalize import normalize_cluster, pca_frame
-from .supershape_fit import FitResult, Start, fit_primitive
+from .supershape_fit import FitResult, Start, fit_primitive, primitive_fit
 
-__all__ = ["body_indices", "without_bosses", "extrusion_frame", "section_centre", "radius_profile", "harmonic_phase", "symmetry_count", "fit_body",
+__all__ = ["body_indices", "without_bosses", "flat_capped", "extrusion_frame", "section_centre", "radius_profile", "harmonic_phase", "symmetry_count", "fit_body",
            "is_template_like", "BODY_STARTS"]
 
 _ALIGNED = np.cos(np.radians(10.0))  # |n . a| above: a cap normal
 _ACROSS = np.sin(np.radians(10.0))  # |n . a| below: a side normal
 _MIN_HARMONIC, _MAX_HARMONIC = 3, 24
-_PRISM_SHARE = 0.8  # below this share of aligned / across normals the axis is sought as a revolution axis
+_PRISM_SHARE = 0.8
+_FLAT_PROFILE = 100.0  # a prism's profile exponents (the refinement's bound)  # below this share of aligned / across normals the axis is sought as a revolution axis
 
 
 def body_indices(segments) -> np.ndarray:
@@ -198,15 +201,15 @@ BODY_STARTS = ("regressor", "symmetry", "rounded_box")
 _MIN_PROBABILITY = 0.005
 
 
-def fit_body(points, normals, *, regressor=None, body_regressor=None, starts=BODY_STARTS, seed: int = 0,
+def fit_body(points, normals, *, body_regressor=None, starts=BODY_STARTS, seed: int = 0,
              noise: float | None = None, max_points: int = 256, max_nfev: int = 60, exponent_max: float = 100.0,
              regressor_points: int = 512) -> tuple[FitResult | None, dict]:
     """The best single free-form supershape for a part's outward points (see the module docstring) and what
     decided it: ``{"start": winning start, "m": its m, "m_from": who proposed that m ("regressor": the body
-    regressor or the clusters' one, "symmetry": the harmonic; empty when a template won), "symmetry_m": the harmonic's m (0: none stands out), "regressor_m": the body
-    regressor's top m values, "regressor_p": their probabilities}``; (None, {}) when there are too few points.
+    regressor, "symmetry": the harmonic; empty when a template won), "symmetry_m": the harmonic's m (0: none
+    stands out), "regressor_m": the body regressor's top m values, "regressor_p": their probabilities}``;
+    (None, {}) when there are too few points.
 
-    regressor : the clusters' regressor (canonical frame; its start is offered as for any cluster) or None.
     body_regressor : a :class:`regpn.predict.Regressor` of the ``parts`` preset (the body frame: turned about z,
         per-axis extent 1), or None; its top 3 m values (probability >= 0.005) each give starts.
     starts : which of :data:`BODY_STARTS` are used.
@@ -245,18 +248,15 @@ def fit_body(points, normals, *, regressor=None, body_regressor=None, starts=BOD
     for m, pred in counts.items():
         phase = harmonic_phase(profile, m) if profile is not None else 0.0
         extra += _symmetry_starts(m, phase, R, centre, norm.scale, radius, pred)
-    kinds = [k for k in ("regressor", "rounded_box") if k == "rounded_box" and "rounded_box" in starts
-             or k == "regressor" and regressor is not None]
-    res = fit_primitive(p, n, kinds=kinds or ["rounded_box"], regressor=regressor, seed=seed, noise=noise,
+    # the clusters' regressor is not asked: it sees a canonical supershape (its M need not be 4, a prism's)
+    kinds = ["rounded_box"] if "rounded_box" in starts or not extra else []
+    res = fit_primitive(p, n, kinds=kinds, regressor=None, seed=seed, noise=noise,
                         max_points=max_points, max_nfev=max_nfev, exponent_max=exponent_max,
                         regressor_points=regressor_points, frame=R, extra_starts=extra, name="body",
                         fit_index=_balanced(p, n, R, max_points, seed), polish=2, polish_nfev=3 * max_nfev)
     info["start"], info["m"] = res.source, int(round(float(res.primitive.shape[0])))
     # who proposed the winning m: the regressor and / or the harmonic; [] for a template's m = 4
-    if res.source == "regressor":  # the clusters' regressor (canonical frame, m <= 9) proposed it
-        info["m_from"] = ["regressor"] + (["symmetry"] if info["symmetry_m"] == info["m"] else [])
-    else:
-        info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []
+    info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []
     return res, info
 
 
@@ -274,6 +274,40 @@ def _balanced(points, normals, frame, n_points: int, seed: int) -> np.ndarray:
     out = [np.sort(rng.choice(idx, size=k, replace=False)) for idx, k in ((side, want_side), (cap, want_cap))
            if k > 0]
     return np.concatenate(out) if out else np.arange(min(len(n), n_points))
+
+
+def flat_capped(result: FitResult, points, normals, noise: float | None = None) -> FitResult | None:
+    """The fitted body with flat caps at the scan's two cap planes, or None when it has no such caps.
+
+    The radial residual of a thin prism's cap points near its rim grows fast with range noise, so a noisy fit
+    rounds the caps (profile exponents 10-20 instead of 100) and the assembly trims them with a box. Where the
+    points facing along the body's axis (within 10°) form two planes across it, each at least 5 % of the points
+    and flat to 3 noise sigma (robust spread), this variant sets the profile to a prism's (exponents 100, the
+    bound) and the height to the planes' distance; the assembly keeps whichever explains the scan better.
+    """
+    prim = result.primitive
+    p, n = np.asarray(points, float), np.asarray(normals, float)
+    R = prim.matrix
+    a = R[:, 2]
+    c = n @ a
+    top, bottom = c > _ALIGNED, c < -_ALIGNED
+    if min(top.sum(), bottom.sum()) < 0.05 * len(p):
+        return None
+    h = (p - prim.translation) @ a
+    ht, hb = float(np.median(h[top])), float(np.median(h[bottom]))
+    sigma = float(noise) if noise else 2e-3 * float(np.linalg.norm(np.ptp(p, axis=0)))
+
+    def spread(x):
+        return 1.4826 * float(np.median(np.abs(x - np.median(x))))
+
+    if ht <= hb or max(spread(h[top]), spread(h[bottom])) > 3.0 * sigma + 1e-9:
+        return None
+    shape = np.array(prim.shape, float)
+    shape[4], shape[5:8] = 4, _FLAT_PROFILE  # the square profile: flat caps, straight sides
+    scale = np.array(prim.scale, float)
+    scale[2] = 0.5 * (ht - hb)
+    start = Start("supershape", shape, R, prim.translation + 0.5 * (ht + hb) * a, scale, result.source + "+flat")
+    return primitive_fit(p, start, noise=noise, name=prim.name, evaluations=result.evaluations)
 
 
 def _body_prediction(local, model, seed: int, n_points: int):

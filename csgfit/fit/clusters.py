@@ -13,7 +13,7 @@ import numpy as np
 
 from pipelines.schema import defaults
 
-from .body import body_indices, fit_body, is_template_like, without_bosses
+from .body import body_indices, fit_body, flat_capped, is_template_like, without_bosses
 from .supershape_fit import FitResult, fit_primitive, load_regressor
 
 __all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
@@ -92,10 +92,13 @@ def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitCo
         for points_of, sub in (("outline", idx), ("outline without bosses", without_bosses(P, segments, idx))):
             if sub is None or len(sub) == 0:
                 continue
-            res, info = fit_body(P[sub], Nn[sub], regressor=regressor, body_regressor=body_regressor,
+            res, info = fit_body(P[sub], Nn[sub], body_regressor=body_regressor,
                                  starts=config.body_starts, seed=seed, noise=noise_sigma,
                                  max_points=config.fit_points, max_nfev=config.refine_steps,
                                  exponent_max=config.exponent_max, regressor_points=config.n_points)
             if res is not None and not is_template_like(res.primitive):
                 fits.append(ClusterFit(-1, res, sub, {"points": points_of, **info}))
+                flat = flat_capped(res, P[sub], Nn[sub], noise_sigma)
+                if flat is not None and not is_template_like(flat.primitive):
+                    fits.append(ClusterFit(-1, flat, sub, {"points": points_of, **info, "start": flat.source}))
     return tuple(fits)

@@ -112,13 +112,25 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
             if res[1] < best[1] * (1 - 1e-9):
                 best = (res[0], res[1], res[2], done[i][2])
     fitted: Start = best[0]
+    return primitive_fit(p, Start(fitted.kind, fitted.shape, fitted.rotation, fitted.translation, fitted.scale,
+                                  best[3]), noise=noise, name=name, evaluations=total)
+
+
+def primitive_fit(points, fitted: Start, *, noise: float | None = None, name: str = "",
+                  evaluations: int = 0) -> FitResult:
+    """A :class:`FitResult` of a posed shape on all of a cluster's points: RMS radial residual and the share
+    within max(3 sigma, 1 % of the diagonal) (sigma: ``noise``, default 0.2 % of the diagonal).
+
+    Shapes: points (N, 3) -> FitResult
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    diag = float(np.linalg.norm(p.max(0) - p.min(0))) or 1.0
+    sigma = float(noise) if noise else 2e-3 * diag
     resid = radial_residual(p, fitted)
     rmse = float(np.sqrt(np.mean(resid ** 2)))
-    tol = max(3.0 * sigma, 0.01 * diag)
-    coverage = float(np.mean(np.abs(resid) <= tol))
-    prim = to_primitive(fitted, name=name)
-    return FitResult(primitive=prim, stats=_fit_stats(len(p), rmse, coverage), source=best[3],
-                     rmse=rmse, evaluations=total)
+    coverage = float(np.mean(np.abs(resid) <= max(3.0 * sigma, 0.01 * diag)))
+    return FitResult(primitive=to_primitive(fitted, name=name), stats=_fit_stats(len(p), rmse, coverage),
+                     source=fitted.source, rmse=rmse, evaluations=int(evaluations))
 
 
 def fit_starts(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,

@@ -40,7 +40,7 @@ def test_star_and_gear_counts_and_a_round_body_has_none():
 def test_fit_body_finds_m_from_the_harmonic_alone():
     """m = 12 without any regressor: the symmetry start wins; measured rmse 0.02 % of the diagonal."""
     prim, pts, nrm = _body_points(polygon_params(12), [20.0, 20.0, 6.0])
-    res, info = fit_body(pts, nrm, regressor=None)
+    res, info = fit_body(pts, nrm)
     assert res.primitive.shape[0] == 12 and res.source.startswith("symmetry-12")
     assert info["symmetry_m"] == 12 and info["m"] == 12 and info["m_from"] == ["symmetry"]
     assert res.rmse < 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0)))
