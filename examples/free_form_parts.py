@@ -30,10 +30,21 @@ def main() -> None:
         fit.save(out / f"{name}.tree.json")
         render_fit(csgfit.io.read_cloud(scan).points, fit.to_mesh(), IMAGES / f"{name}_fit.png", title=scan.name)
         doc = json.loads((out / f"{name}.tree.json").read_text())
-        body = next(n for n in doc["tree"]["nodes"] if n.get("name") == "body")
+        body = next(leaf for leaf in _leaves(doc["tree"]) if leaf.get("name") == "body")
         print(f"{name}: {fit.tree.n_primitives} primitives, {fit.tree.expression()}, verdict "
-              f"{fit.metrics['verdict']}, cd {fit.metrics['cd']:.4f}")
-        print(json.dumps({k: body[k] for k in ("kind", "shape", "dims", "description") if k in body}, indent=1))
+              f"{fit.metrics['verdict']}, cd {fit.metrics['cd']:.4f}; m from {fit.metrics['body']}")
+        params = {k: round(v, 2) for k, v in body["params"].items()}
+        print(json.dumps({"type": body["type"], "name": body["name"], "description": body["description"],
+                          "params": params}))
+
+
+def _leaves(node: dict):
+    """The leaves of a tree.json tree, left to right."""
+    if "children" not in node:
+        yield node
+        return
+    for child in node["children"]:
+        yield from _leaves(child)
 
 
 if __name__ == "__main__":

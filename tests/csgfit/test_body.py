@@ -138,3 +138,23 @@ def test_polish_spends_more_on_the_best_starts_and_never_loses():
     polished = fit_primitive(pts, nrm, kinds=["rounded_box", "box"], regressor=None, max_nfev=20, max_points=256,
                              polish=1, polish_nfev=120)
     assert polished.evaluations > plain.evaluations and polished.rmse <= plain.rmse
+
+
+def test_flat_capped_gives_a_prism_profile_at_the_cap_planes():
+    """A thin 8-gon plate fitted with rounded caps (as range noise makes them): the variant has the prism
+    profile (100) and the planes' height; a dome (no cap planes) has none."""
+    from csgfit.fit.body import flat_capped
+    from csgfit.fit.supershape_fit import Start, primitive_fit
+
+    prim, pts, nrm = _body_points(polygon_params(8), [20.0, 20.0, 3.0])
+    rounded = np.array(prim.shape, float)
+    rounded[5:8] = 12.0
+    fitted = primitive_fit(pts, Start("supershape", rounded, prim.matrix, prim.translation, [20.0, 20.0, 3.3], "t"))
+    flat = flat_capped(fitted, pts, nrm, noise=0.01)
+    assert flat is not None and np.all(flat.primitive.shape[5:8] == 100.0) and flat.primitive.shape[4] == 4
+    assert flat.primitive.scale[2] == pytest.approx(3.0, abs=0.01) and flat.rmse < 0.5 * fitted.rmse
+    assert flat.source == "t+flat"
+    _, dpts, dnrm = _body_points([4, 2, 2, 2, 4, 3.0, 3.0, 3.0, 1, 1], [30.0, 30.0, 18.0])
+    dome = primitive_fit(dpts, Start("supershape", np.array([4, 2, 2, 2, 4, 3.0, 3.0, 3.0, 1, 1.0]), prim.matrix,
+                                     prim.translation, [30.0, 30.0, 18.0], "d"))
+    assert flat_capped(dome, dpts, dnrm, noise=0.01) is None

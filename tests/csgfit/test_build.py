@@ -82,6 +82,22 @@ def test_search_finds_solid_minus_cavity_even_when_the_solid_alone_scores_worse(
     assert res.error == 0 and res.objective == pytest.approx(1.5)
 
 
+def test_a_group_of_alternatives_gives_at_most_one_to_the_tree():
+    """Two variants of one body (A covers 0..59, B 20..79; truth 0..79): their union is exact, but as
+    alternatives only one may be used, and the search then adds the third candidate C (60..79)."""
+    S = 100
+    A, B, C = (np.zeros(S, bool) for _ in range(3))
+    A[:60], B[20:80], C[60:80] = True, True, True
+    truth = A | C
+    inside = np.stack([A, B, C])
+    free = search(inside, truth, np.ones(S), np.array([1, 1, 1]), penalty=0.5, beam=3)
+    assert {k for _, k in free.steps} in ({0, 1}, {0, 2}) and free.error == 0
+    grouped = search(inside, truth, np.ones(S), np.array([1, 1, 1]), penalty=0.5, beam=3,
+                     groups=np.array([0, 0, -1]))
+    used = {k for _, k in grouped.steps}
+    assert not {0, 1} <= used and used == {0, 2} and grouped.error == 0
+
+
 def test_components_split_disjoint_candidates():
     inside = np.zeros((4, 10), bool)
     inside[0, :3] = inside[1, 2:5] = inside[2, 6:8] = inside[3, 8:] = True
