@@ -109,6 +109,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2, help="fits run in parallel")
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / NAME), help="scans and predicted meshes")
+    ap.add_argument("--name", default=NAME, help="result file stem in benchmarks/results/")
     args = ap.parse_args()
 
     from csgfit.describe import section_kind
@@ -212,13 +213,13 @@ def main() -> None:
     print("\nper kind\n" + table(kind_header, kind_body))
     print(f"\n{time.perf_counter() - t0:.0f} s in all")
     config = {**vars(args), "variants": variants, "modes": modes, "variant_kwargs": VARIANTS, "part_seeds": seeds}
-    path = write_result(NAME, {"config": config, "rows": rows, "summary": summary})
+    path = write_result(args.name, {"config": config, "rows": rows, "summary": summary})
     md = [f"# Supershape parts benchmark", "", f"Config: `{json.dumps(relative_paths(config))}`", "", "## Summary", "",
           "Failures counted (F=0, IoU=0, CD_norm=1.0); the hull is that of the same scan points.", "",
           table(header, body, markdown=True), "", "## Per kind", "", table(kind_header, kind_body, markdown=True), "",
           "## Per part", "", table(part_header, part_body, markdown=True), ""]
-    (RESULTS / f"{NAME}.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / (NAME + '.md')}")
+    (RESULTS / f"{args.name}.md").write_text("\n".join(md))
+    print(f"wrote {path} and {RESULTS / (args.name + '.md')}")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ Fitted primitives carry the scan's noise (a 10 mm hole fits as 9.9974 mm). :func
 that close); a cylinder axis within the angle of a frame axis, of the scan's axes or of an earlier cylinder's
 becomes exactly that axis, one within the angle of perpendicular to them exactly so; (2) coaxial: parallel
 cylinders whose axes lie within 3 sigma (and a quarter of the smaller radius) share one; (3) equal radii:
-cylinder and sphere radii within sigma (and 2 %) of each other take their point-weighted mean; (4) grid:
+cylinder and sphere radii within sigma (and 2 %) of each other take their point-weighted mean; (3b) round
+sections: a free shape whose section is round to 3 % becomes an exact circle; (4) grid:
 diameters, box edges and cylinder lengths, and along the scan's x, y, z the lower face of a box or cylinder, a
 cylinder's centre across its axis and a sphere's centre.
 
@@ -119,6 +120,7 @@ def snap_tree(tree, points, *, noise_sigma: float, spacing: float, config: SnapC
     _snap_axes(st, dirs, tol)
     _snap_coaxial(st, dirs, sigma)
     _snap_radii(st, sigma)
+    _snap_round_sections(st)
     for k in range(len(st.prims)):
         for step in _rule(st.prims[k]).grid:
             out = step(st.prims[k], grid)
@@ -282,6 +284,32 @@ def _snap_radii(st: "_State", sigma: float) -> None:
         for k in run:
             st.propose(k, _with_radius(st.prims[k], mean), f"radius {st.grid.text(_radius(st.prims[k]))} -> "
                        f"{st.grid.text(mean)} (equal to primitives {_names(i for i in run if i != k)})")
+
+
+#: A free shape's section whose radius varies by at most this fraction is offered as a circle.
+_ROUND_RIPPLE = 0.03
+
+
+def _snap_round_sections(st: "_State") -> None:
+    """A free shape whose section r1(θ) is round to 3 % (a dome fitted on a noisy scan keeps a 1-2 % ripple of
+    some m) is offered with an exact circle of the section's mean radius (m = 4, n1 = n2 = n3 = 2, a = b = 1)."""
+    from regpn import supershape as ss
+
+    theta = np.linspace(-np.pi, np.pi, 720, endpoint=False)
+    for k in range(len(st.prims)):
+        prim = st.prims[k]
+        if prim.kind != "supershape":
+            continue
+        sh = np.asarray(prim.shape, float)
+        r = np.asarray(ss.superformula(theta, *sh[:4], sh[8], sh[9]), float)
+        if not np.all(np.isfinite(r)) or r.max() - r.min() <= 1e-9 * r.max() or r.max() > (1 + _ROUND_RIPPLE) * r.min():
+            continue
+        shape = sh.copy()
+        shape[[0, 1, 2, 3, 8, 9]] = [4.0, 2.0, 2.0, 2.0, 1.0, 1.0]
+        scale = np.array(prim.scale, float)
+        scale[:2] *= float(r.mean())
+        st.propose(k, replace(prim, shape=shape, scale=scale),
+                   f"section round (ripple {100 * (r.max() / r.min() - 1):.1f} % of m = {int(round(sh[0]))})")
 
 
 class _State:

@@ -164,3 +164,23 @@ def test_cylinders_parallel_to_an_oblique_cylinder_share_its_frame():
     res = _snap(noisy, _scan(truth))
     _, first, second = res.tree.primitives()
     assert abs(float(first.matrix[:, 2] @ second.matrix[:, 2])) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_nearly_round_section_becomes_a_circle_and_a_gear_stays_a_gear():
+    """A dome scanned round but fitted with a 1 % ripple of m = 7 snaps to an exact circle (the scan says round);
+    a 13-tooth gear (ripple ~25 %) is never offered."""
+    dome = Primitive(np.array([4, 2, 2, 2, 4, 3.0, 3.0, 3.0, 1, 1]), [0, 0, 0], None, [20.0, 20.0, 12.0],
+                     "supershape", "body")
+    pts = _scan(CSGTree.leaf(dome))
+    rippled = Primitive(np.array([7, 10.0, 2.2, 2.2, 4, 3.0, 3.0, 3.0, 1, 1]), [0, 0, 0], None, [19.93, 19.93, 12.0],
+                        "supershape", "body")  # r1 varies by 0.7 % around a mean of 1.0035
+    res = snap_tree(CSGTree.leaf(rippled), pts, noise_sigma=SIGMA, spacing=0.3, config=SnapConfig(grid=0.05))
+    snapped = res.tree.primitives()[0]
+    assert snapped.shape[:4].tolist() == [4, 2, 2, 2] and any("section round" in s.what and s.accepted
+                                                             for s in res.snaps)
+    assert abs(snapped.scale[0] - 20.0) < 0.3
+    gear = Primitive(np.array([13, 15.6, 8.7, 8.7, 4, 100, 100, 100, 1, 1]), [0, 0, 0], None, [28.0, 28.0, 5.0],
+                     "supershape", "body")
+    res = snap_tree(CSGTree.leaf(gear), _scan(CSGTree.leaf(gear)), noise_sigma=SIGMA, spacing=0.3,
+                    config=SnapConfig(grid=0.05))
+    assert not any("section round" in s.what for s in res.snaps)
