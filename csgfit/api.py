@@ -169,7 +169,7 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
         out, check, retried = _guarded(chain, result.output, int(seed))
     build = out.build
     metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
-    metrics["body"] = _body_metrics(out.fits, build.tree)
+    metrics["body"] = _body_metrics(result.output.fits, build.tree)  # what was offered, also when not kept
     timings = dict(result.timings)
     timings["total"] = time.perf_counter() - t0
     file = c.source if isinstance(cloud, (str, os.PathLike)) else None
@@ -229,14 +229,16 @@ def _guarded(chain, out, seed: int):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
     convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and
     when that is no better the hull is returned as ``fallback: "convex_hull"`` with a
-    :class:`~csgfit.exceptions.FitWarning`.
+    :class:`~csgfit.exceptions.FitWarning`. A tree with a free-form body that puts material where nothing was
+    scanned (:data:`~csgfit.assemble.guard.MAX_EXTRA_FRAC`) is assembled again without the body; the better
+    of the two is kept.
 
     Returns (Assembled, FitCheck or None, retried)."""
     import warnings
     from dataclasses import replace
 
     from .assemble.build import chamfer_to_scan, hull_tree
-    from .assemble.guard import check_fit
+    from .assemble.guard import MAX_EXTRA_FRAC, check_fit
     from .csg.evaluate import mesh_of
     from .exceptions import FitWarning
     from .stages import Fitted
@@ -247,6 +249,16 @@ def _guarded(chain, out, seed: int):
         warnings.warn(f"no valid CSG tree could be built; returned the fallback ({out.build.metrics['fallback']})",
                       FitWarning, stacklevel=3)
         return out, check, False
+    body = [f for f in out.fits if f.segment == -1]
+    if not check.wild and body and check.extra > MAX_EXTRA_FRAC and \
+            any(p.name == "body" for p in out.build.tree.primitives()):
+        # material where nothing was scanned, with a free-form body in the tree: the tree without the body
+        _, _, assemble, settings = chain.steps[-1]
+        again = assemble(Fitted(out.pre, out.segmentation, tuple(f for f in out.fits if f.segment != -1)),
+                         settings, seed=seed, output=chain.output)
+        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
+        if not again.build.metrics.get("fallback") and not check2.wild and check2.fit_cd < check.fit_cd:
+            return again, check2, True
     if not check.wild:
         return out, check, False
     if out.fits:

@@ -17,8 +17,8 @@ import numpy as np
 
 from ..geometry import surface_distance
 
-__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "MAX_REACH_FRAC", "GOOD_COVERAGE",
-           "GOOD_SCAN_DISTANCE"]
+__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
+           "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE"]
 
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
@@ -28,6 +28,11 @@ WORSE_THAN_HULL_FLOOR = 0.01
 #: InverseCSG models, benchmarks/scans.py), and a tree that closes it is right; a primitive fitted to something
 #: else (stray points, a fillet's arc as a cylinder of several diagonals) reaches much further.
 MAX_REACH_FRAC = 0.25
+#: A tree with a free-form body whose surface -> scan half of the scan distance exceeds this fraction of the
+#: diagonal (material where nothing was scanned) is assembled again without the body, and the better one kept.
+#: Measured: InverseCSG 162 noisy, a 16-tooth body over a part of cylinders and spheres, 0.043 (CD 0.024 against
+#: 0.0025 without it); correct fits of the supershape parts 0.002-0.008.
+MAX_EXTRA_FRAC = 0.02
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005
@@ -48,6 +53,11 @@ class FitCheck:
     def worse_than_hull(self) -> bool:
         """The fit explains the scan worse than its convex hull (and worse than the coverage tolerance)."""
         return self.fit_cd > max(self.hull_cd, WORSE_THAN_HULL_FLOOR)
+
+    @property
+    def extra(self) -> float:
+        """The surface -> scan half of the symmetric distance (fraction of the diagonal)."""
+        return 2.0 * self.fit_cd - self.scan_to_fit
 
     @property
     def wild(self) -> bool:
