@@ -250,7 +250,9 @@ def _guarded(chain, out, seed: int):
                       FitWarning, stacklevel=3)
         return out, check, False
     body = [f for f in out.fits if f.segment == -1]
-    if not check.wild and body and check.extra > MAX_EXTRA_FRAC and \
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    extra_limit = max(MAX_EXTRA_FRAC, 2.0 * float(out.pre.spacing or 0.0) / diag)  # above the sampling floor
+    if not check.wild and body and check.extra > extra_limit and \
             any(p.name == "body" for p in out.build.tree.primitives()):
         # material where nothing was scanned, with a free-form body in the tree: the tree without the body
         _, _, assemble, settings = chain.steps[-1]

@@ -31,7 +31,8 @@ MAX_REACH_FRAC = 0.25
 #: A tree with a free-form body whose surface -> scan half of the scan distance exceeds this fraction of the
 #: diagonal (material where nothing was scanned) is assembled again without the body, and the better one kept.
 #: Measured: InverseCSG 162 noisy, a 16-tooth body over a part of cylinders and spheres, 0.043 (CD 0.024 against
-#: 0.0025 without it); correct fits of the supershape parts 0.002-0.008.
+#: 0.0025 without it); correct fits of the supershape parts 0.002-0.008. The half has a floor of about half the
+#: point spacing (surface samples between scan points), so the caller takes at least twice the spacing.
 MAX_EXTRA_FRAC = 0.02
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95

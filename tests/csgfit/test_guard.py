@@ -101,3 +101,18 @@ def test_cli_shows_the_verdict_and_strict_makes_a_fallback_exit_9(monkeypatch, t
         assert code == 9 and err.strip().splitlines()[-1].startswith("error: the result is a fallback")
     else:
         assert code == 0 and "error" not in err
+
+
+def test_extra_material_is_the_surface_to_scan_half():
+    """A solid twice the scan's size: its surface -> scan half is large while every scan point lies on it."""
+    import trimesh
+
+    from csgfit.assemble.guard import MAX_EXTRA_FRAC, check_fit
+
+    box = trimesh.creation.box([10.0, 10.0, 10.0])
+    pts, _ = trimesh.sample.sample_surface(box, 20000, seed=0)
+    same = check_fit(pts, box, seed=0)  # the sampling floor: measured 0.005 at this density (0.011 at 4,000)
+    bigger = trimesh.creation.box([10.0, 10.0, 30.0])  # two faces on the scan, the rest far from it
+    more = check_fit(pts[pts[:, 2] > 4.99], bigger.apply_translation([0, 0, -10.0]), seed=0)
+    assert same.extra < 0.01 < MAX_EXTRA_FRAC < more.extra
+    assert more.extra == pytest.approx(2 * more.fit_cd - more.scan_to_fit)
