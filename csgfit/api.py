@@ -249,30 +249,30 @@ def _guarded(chain, out, seed: int):
         warnings.warn(f"no valid CSG tree could be built; returned the fallback ({out.build.metrics['fallback']})",
                       FitWarning, stacklevel=3)
         return out, check, False
-    body = [f for f in out.fits if f.segment == -1]
+    def reassembled(fits):
+        """The assembly again with only these fits, and its check; (None, None) when it fell back or is wild."""
+        _, _, assemble, settings = chain.steps[-1]
+        again = assemble(Fitted(out.pre, out.segmentation, tuple(fits)), settings, seed=seed, output=chain.output)
+        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
+        return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
+
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     extra_limit = max(MAX_EXTRA_FRAC, 2.0 * float(out.pre.spacing or 0.0) / diag)  # above the sampling floor
-    if not check.wild and body and check.extra > extra_limit and \
+    if not check.wild and check.extra > extra_limit and any(f.segment == -1 for f in out.fits) and \
             any(p.name == "body" for p in out.build.tree.primitives()):
         # material where nothing was scanned, with a free-form body in the tree: the tree without the body
-        _, _, assemble, settings = chain.steps[-1]
-        again = assemble(Fitted(out.pre, out.segmentation, tuple(f for f in out.fits if f.segment != -1)),
-                         settings, seed=seed, output=chain.output)
-        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
-        if not again.build.metrics.get("fallback") and not check2.wild and check2.fit_cd < check.fit_cd:
+        again, check2 = reassembled(f for f in out.fits if f.segment != -1)
+        if again is not None and check2.fit_cd < check.fit_cd:
             return again, check2, True
     if not check.wild:
         return out, check, False
     if out.fits:
-        _, _, assemble, settings = chain.steps[-1]
-        again = assemble(Fitted(out.pre, out.segmentation, ()), settings, seed=seed, output=chain.output)
-        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
-        if not again.build.metrics.get("fallback") and not check2.wild:
+        again, check2 = reassembled(())
+        if again is not None:
             return again, check2, True
     res = chain.output.mesh_resolution
     tree = hull_tree(P)
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
                "cd_scan": chamfer_to_scan(mesh, P) / diag, "label_error": None, "snaps": 0, "design_intent": None}
     why = (f"explained the scan worse than its convex hull (scan distance {check.fit_cd:.4f} vs "

@@ -21,10 +21,10 @@ from regpn.params import TEMPLATES
 
 from ..geometry import frame_from_two
 from .normalize import normalize_cluster, pca_frame
-from .supershape_fit import FitResult, Start, fit_primitive, primitive_fit
+from .supershape_fit import FitResult, Start, clip_prediction, fit_primitive, primitive_fit
 
-__all__ = ["body_indices", "without_bosses", "flat_capped", "extrusion_frame", "section_centre", "radius_profile", "harmonic_phase", "symmetry_count", "fit_body",
-           "is_template_like", "BODY_STARTS"]
+__all__ = ["body_indices", "without_bosses", "flat_capped", "extrusion_frame", "section_centre", "radius_profile",
+           "harmonic_phase", "symmetry_count", "dominant_harmonic", "fit_body", "is_template_like", "BODY_STARTS"]
 
 _ALIGNED = np.cos(np.radians(10.0))  # |n . a| above: a cap normal
 _ACROSS = np.sin(np.radians(10.0))  # |n . a| below: a side normal
@@ -168,7 +168,11 @@ def symmetry_count(points, normals, frame) -> tuple[int, float, float]:
     """(m, phase, strength): the dominant harmonic k in [3, 24] of the side points' radius r(θ) about the frame's
     z axis (:func:`radius_profile`), the angle of its first maximum, and its amplitude over the mean radius.
     m = 0 when no harmonic stands out (a round body)."""
-    filled = radius_profile(points, normals, frame)
+    return dominant_harmonic(radius_profile(points, normals, frame))
+
+
+def dominant_harmonic(filled: np.ndarray | None) -> tuple[int, float, float]:
+    """:func:`symmetry_count` of a :func:`radius_profile` (None: no profile)."""
     if filled is None:
         return 0, 0.0, 0.0
     spectrum = np.fft.rfft(filled - filled.mean()) / len(filled)
@@ -226,7 +230,7 @@ def fit_body(points, normals, *, body_regressor=None, starts=BODY_STARTS, seed: 
     counts: dict[int, np.ndarray | None] = {}  # m -> the regressor's parameters for it (None: the harmonic's)
     proposed: dict[int, list[str]] = {}  # m -> who proposed it
     if "symmetry" in starts:
-        m, _, _ = symmetry_count(p, n, R)
+        m, _, _ = dominant_harmonic(profile)  # symmetry_count without computing the profile again
         info["symmetry_m"] = int(m)
         if m >= 3:
             counts[m] = None
@@ -319,9 +323,7 @@ def _body_prediction(local, model, seed: int, n_points: int):
         pred, ms, probs = model.predict_symmetry(cloud, k=3, seed=seed)
     except Exception:  # a regressor that fails must not break fitting: the other starts still run
         return None, [], []
-    pred = np.asarray(pred[0], float)
-    pred[[1, 2, 3, 5, 6, 7]] = np.clip(pred[[1, 2, 3, 5, 6, 7]], 0.5, 100.0)
-    pred[8:10] = np.clip(pred[8:10], 0.5, 2.0)
+    pred = clip_prediction(np.array(pred[0], float))
     pred[4] = 4
     return pred, ms[0], probs[0]
 

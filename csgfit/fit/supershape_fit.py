@@ -424,13 +424,21 @@ def _regress(points, norm, regressor, seed, n_points):
             out = model.predict(cloud, refine=True)
         except TypeError:  # a plain predict(clouds) regressor
             out = model.predict(cloud)
-        pred = np.asarray(out, dtype=np.float64).reshape(-1)[:10]
+        pred = clip_prediction(np.asarray(out, dtype=np.float64).reshape(-1)[:10])
         pred[[0, 4]] = np.clip(np.round(pred[[0, 4]]), 1, 9)
-        pred[[1, 2, 3, 5, 6, 7]] = np.clip(pred[[1, 2, 3, 5, 6, 7]], 0.5, 100.0)
-        pred[8:10] = np.clip(pred[8:10], 0.5, 2.0)
         return pred
     except Exception:  # a regressor that fails must not break fitting: templates still run
         return None
+
+
+def clip_prediction(pred: np.ndarray) -> np.ndarray:
+    """A regressor's parameters with the exponents in [0.5, 100] and a, b in [0.5, 2] (in place; returned).
+
+    Shapes: (10,) -> (10,)
+    """
+    pred[[1, 2, 3, 5, 6, 7]] = np.clip(pred[[1, 2, 3, 5, 6, 7]], 0.5, 100.0)
+    pred[8:10] = np.clip(pred[8:10], 0.5, 2.0)
+    return pred
 
 
 def _fit_stats(points: int, rmse: float, coverage: float):
