@@ -17,12 +17,19 @@ import numpy as np
 
 from ..geometry import surface_distance
 
-__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
+__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
            "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE"]
 
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
 WORSE_THAN_HULL_FLOOR = 0.01
+#: ... nor while it is within this factor of the hull's distance. Where part of the part was not scanned (seen from
+#: above only), the symmetric distance counts every correctly closed unseen side as material "where nothing was
+#: scanned", and the hull's flat cap just under the lowest points is always nearer to the scan: a correct rounded
+#: block from 4 views above measured 1.07 x its hull (0.0106 vs 0.0099, both above the floor) and was replaced by the
+#: hull; correct trees of convex parts measured up to 1.21 x (benchmarks/scans.py, 08c3997). Wild trees measured
+#: 7-45 x (a cone's 15-primitive tree 0.0154 vs 0.0021; the cylinder of several diagonals, 0.90 vs 0.02).
+WORSE_THAN_HULL_RATIO = 1.25
 #: The fitted solid may reach this far (fraction of the diagonal) past the scan's bounding box. Generous on
 #: purpose: a scan seen from above only ends short of the part's underside (by 4-6 % of the diagonal on the
 #: InverseCSG models, benchmarks/scans.py), and a tree that closes it is right; a primitive fitted to something
@@ -52,8 +59,9 @@ class FitCheck:
 
     @property
     def worse_than_hull(self) -> bool:
-        """The fit explains the scan worse than its convex hull (and worse than the coverage tolerance)."""
-        return self.fit_cd > max(self.hull_cd, WORSE_THAN_HULL_FLOOR)
+        """The fit explains the scan clearly worse than its convex hull (by more than
+        :data:`WORSE_THAN_HULL_RATIO`, and worse than the coverage tolerance)."""
+        return self.fit_cd > max(WORSE_THAN_HULL_RATIO * self.hull_cd, WORSE_THAN_HULL_FLOOR)
 
     @property
     def extra(self) -> float:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import trimesh
 
 from csgfit import stages
 from csgfit.api import fit_primitives
-from csgfit.assemble.guard import WORSE_THAN_HULL_FLOOR, check_fit, verdict
+from csgfit.assemble.guard import WORSE_THAN_HULL_FLOOR, FitCheck, check_fit, verdict
 from csgfit.csg.tree import CSGTree
 from csgfit.exceptions import FitWarning
 from csgfit.primitives import Primitive
@@ -116,3 +117,22 @@ def test_extra_material_is_the_surface_to_scan_half():
     more = check_fit(pts[pts[:, 2] > 4.99], bigger.apply_translation([0, 0, -10.0]), seed=0)
     assert same.extra < 0.01 < MAX_EXTRA_FRAC < more.extra
     assert more.extra == pytest.approx(2 * more.fit_cd - more.scan_to_fit)
+
+
+def test_a_correct_solid_of_a_part_seen_from_above_is_not_worse_than_the_hull():
+    # 4 views from above miss the underside: the true solid's closed, rounded bottom counts as material where
+    # nothing was scanned, and the hull's flat cap under the lowest points is nearer to the scan. Measured on the
+    # benchmark's rounded block: 1.07 x the hull, above the 0.01 floor (benchmarks/scans.py, 08c3997).
+    from csgfit.assemble.guard import WORSE_THAN_HULL_RATIO
+    from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+
+    part = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    part.apply_scale((30.0, 20.0, 12.0))  # an ellipsoid: convex, rounded underside
+    cfg = replace(SCANNER_PRESETS["top4_noisy"], random_pose=False, stray_frac=0.0)
+    pts = virtual_scan(part, cfg, seed=0).points
+    check = check_fit(pts, part)
+    assert check.fit_cd > check.hull_cd  # the unseen underside: the correct solid is "worse" than the hull ...
+    assert check.fit_cd < WORSE_THAN_HULL_RATIO * check.hull_cd and not check.worse_than_hull  # ... not wild
+    assert check.scan_to_fit < 0.002 and not check.wild
+    assert FitCheck(0.0106, 0.0099, 0.0004, 0.03).worse_than_hull is False  # the benchmark's rounded block
+    assert FitCheck(0.0154, 0.0021, 0.005, 0.05).worse_than_hull  # the cone's 15-primitive tree
