@@ -16,13 +16,11 @@ from ._atomic import atomic_save, atomic_write_text
 from .csg.evaluate import manifold_to_trimesh, mesh_of
 from .csg.tree import CSGTree
 from .exceptions import CsgfitError, OutputError, ParameterError
-from .primitives import Primitive
+from .primitives import EXACT_EXPONENT, Primitive, exact_kind
 
 __all__ = ["MESH_FORMATS", "EXACT_EXPONENT", "export_mesh", "export_scad", "export_step", "scad_program", "exact_kind",
            "format_length", "format_lengths", "length_decimals", "rotation_text"]
 
-#: Smallest flat-face exponent of a box or cylinder written as the exact solid (:func:`exact_kind`).
-EXACT_EXPONENT = 50.0
 #: Mesh file extensions -> trimesh file type.
 MESH_FORMATS: dict[str, str] = {".stl": "stl", ".ply": "ply", ".obj": "obj", ".glb": "glb", ".off": "off"}
 
@@ -103,33 +101,6 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
         lines += _scad_module(prim, kind, name, decimals, n_theta, n_phi) + [""]
     _scad_node(tree, tree.root, 0, lines, iter(names))
     return "\n".join(lines) + "\n"
-
-
-def exact_kind(prim: Primitive) -> str | None:
-    """``"box"``, ``"cylinder"`` or ``"sphere"`` when the primitive's supershape is that solid in its local
-    frame (the cube [-1, 1]^3, the unit-radius cylinder with z in [-1, 1], the unit sphere), else None.
-
-    Flat faces count as exact from the exponent :data:`EXACT_EXPONENT` on: the template's 100 leaves the box
-    0.05 % of its volume short of the cube, the cylinder 0.03 % (rounded edges and corners); CAD output
-    (STEP, parametric OpenSCAD) writes the exact solid. The kind label is not consulted: a rounded box or a
-    free shape is never exact, a "supershape" with a box's parameters is a box. Cones and tori are always
-    exact (``"cone"``, ``"torus"``).
-    """
-    if prim.kind in ("cone", "torus"):
-        return prim.kind
-    m, n1, n2, n3, big_m, big_n1, big_n2, big_n3, a, b = (float(v) for v in prim.shape)
-    if a != 1.0 or b != 1.0:
-        return None
-    circle = (n1, n2, n3) == (2.0, 2.0, 2.0)  # r = 1 for every m
-    square = m == 4.0 and n1 == n2 == n3 >= EXACT_EXPONENT
-    flat = big_m == 4.0 and big_n1 == big_n2 == big_n3 >= EXACT_EXPONENT
-    if square and flat:
-        return "box"
-    if circle and flat:
-        return "cylinder"
-    if circle and (big_n1, big_n2, big_n3) == (2.0, 2.0, 2.0):
-        return "sphere"
-    return None
 
 
 def __getattr__(name: str):

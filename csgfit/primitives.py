@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -30,13 +30,17 @@ from . import revolved
 from .exceptions import ParameterError
 from .geometry import rotation_to_axis
 
-__all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "DEFAULT_RESOLUTION", "kind_params",
+__all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "EXACT_EXPONENT", "DEFAULT_RESOLUTION", "kind_params",
+           "exact_kind",
            "quaternion_from_matrix", "matrix_from_quaternion"]
 
 #: Primitive labels; "supershape" is any free shape; "cone" and "torus" are not supershapes.
 KINDS: tuple[str, ...] = ("box", "cylinder", "sphere", "rounded_box", "supershape", "cone", "torus")
 #: Exponent of box faces and cylinder caps: large enough to be flat, bounded (CSG_NOTES lesson 5).
 BOX_EXPONENT = 100.0
+#: Smallest flat-face exponent of a box or cylinder that is the exact solid (:func:`exact_kind`): written so to CAD
+#: files and meshed so for evaluation.
+EXACT_EXPONENT = 50.0
 #: Default mesh grid (n_theta, n_phi); corner-aligned.
 DEFAULT_RESOLUTION = (128, 64)
 #: Kinds whose meshes need corner-aligned grids.
@@ -64,6 +68,34 @@ def kind_params(kind: str, exponent: float = BOX_EXPONENT) -> np.ndarray:
 
 
 KIND_PARAMS: dict[str, np.ndarray] = {k: kind_params(k) for k in ("box", "cylinder", "sphere", "rounded_box")}
+
+
+def exact_kind(prim: "Primitive") -> str | None:
+    """``"box"``, ``"cylinder"`` or ``"sphere"`` when the primitive's supershape is that solid in its local
+    frame (the cube [-1, 1]^3, the unit-radius cylinder with z in [-1, 1], the unit sphere), else None.
+
+    Flat faces count as exact from the exponent :data:`EXACT_EXPONENT` on: the template's 100 leaves the box
+    0.05 % of its volume short of the cube, the cylinder 0.03 % (rounded edges and corners); CAD output
+    (STEP, parametric OpenSCAD) writes the exact solid, and evaluation (:meth:`Primitive.to_manifold`) meshes
+    it. The kind label is not consulted: a rounded box or a free shape is never exact, a "supershape" with a
+    box's parameters is a box. Cones and tori are always exact (``"cone"``, ``"torus"``).
+    """
+    if prim.kind in ("cone", "torus"):
+        return prim.kind
+    m, n1, n2, n3, big_m, big_n1, big_n2, big_n3, a, b = (float(v) for v in prim.shape)
+    if a != 1.0 or b != 1.0:
+        return None
+    circle = (n1, n2, n3) == (2.0, 2.0, 2.0)  # r = 1 for every m
+    square = m == 4.0 and n1 == n2 == n3 >= EXACT_EXPONENT
+    flat = big_m == 4.0 and big_n1 == big_n2 == big_n3 >= EXACT_EXPONENT
+    if square and flat:
+        return "box"
+    if circle and flat:
+        return "cylinder"
+    if circle and (big_n1, big_n2, big_n3) == (2.0, 2.0, 2.0):
+        return "sphere"
+    return None
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,9 +325,26 @@ class Primitive:
 
     def to_manifold(self, n_theta: int = DEFAULT_RESOLUTION[0], n_phi: int = DEFAULT_RESOLUTION[1], *,
                     resolution: tuple[int, int] | None = None):
-        """``manifold3d.Manifold`` of :meth:`to_mesh` (through regpn's single conversion function)."""
-        verts, faces = self.to_mesh(n_theta, n_phi, resolution=resolution)
-        return ss.to_manifold(verts, faces)
+        """``manifold3d.Manifold`` of :meth:`solid_mesh` (through regpn's single conversion function)."""
+        return ss.to_manifold(*self.solid_mesh(n_theta, n_phi, resolution=resolution))
+
+    def solid_mesh(self, n_theta: int = DEFAULT_RESOLUTION[0], n_phi: int = DEFAULT_RESOLUTION[1], *,
+                   resolution: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The world mesh that evaluation (:meth:`to_manifold`) and :meth:`aabb` use: :meth:`to_mesh`, except for
+        exact boxes and cylinders (:func:`exact_kind`), which are the exact solid the CAD files hold: 12
+        triangles for a box instead of the supershape grid's ~16,000, a prism of ``n_theta`` sides for a cylinder
+        (its ``n_phi`` rows are all flat). Booleans of a tree of boxes run ~100x faster (2.7 s -> 0.02 s for 15
+        boxes at 128 x 64).
+
+        Shapes: -> vertices (V, 3) float64, faces (F, 3) int64.
+        """
+        if resolution is not None:
+            n_theta, n_phi = resolution
+        kind = exact_kind(self) if self.kind not in revolved.REVOLVED_KINDS else None
+        if kind in ("box", "cylinder"):
+            verts, faces = _exact_unit_mesh(kind, self.mesh_resolution(n_theta, n_phi)[0])
+            return self.to_world(verts), faces
+        return self.to_mesh(n_theta, n_phi)
 
     def to_trimesh(self, n_theta: int = DEFAULT_RESOLUTION[0], n_phi: int = DEFAULT_RESOLUTION[1], *,
                    resolution: tuple[int, int] | None = None):
@@ -310,11 +359,11 @@ class Primitive:
         return float(ss.volume(self.shape)) * float(np.prod(self.scale))
 
     def aabb(self) -> np.ndarray:
-        """World axis-aligned bounding box of the 128 x 64 mesh vertices.
+        """World axis-aligned bounding box of the 128 x 64 :meth:`solid_mesh` vertices.
 
         Shapes: -> (2, 3) [min, max].
         """
-        verts, _ = self.to_mesh()
+        verts, _ = self.solid_mesh()
         return np.stack([verts.min(0), verts.max(0)])
 
     def dimensions(self) -> dict[str, float]:
@@ -446,3 +495,22 @@ def _vector(v: Any, n: int, what: str, allow_scalar: bool = False) -> np.ndarray
 def _check_positive(v: float, what: str) -> None:
     if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(float(v)) and v > 0):
         raise ParameterError(f"{what} must be a finite number > 0, got {v!r}")
+
+
+@lru_cache(maxsize=64)
+def _exact_unit_mesh(kind: str, n_theta: int) -> tuple[np.ndarray, np.ndarray]:
+    """The exact local solid of :func:`exact_kind`: the cube [-1, 1]^3 (12 triangles) or the unit-radius cylinder
+    with z in [-1, 1] as a prism of ``n_theta`` sides (manifold3d's own constructors; read-only arrays).
+
+    Shapes: -> vertices (V, 3) float64, faces (F, 3) int64
+    """
+    import manifold3d
+
+    solid = (manifold3d.Manifold.cube((2.0, 2.0, 2.0), True) if kind == "box" else
+             manifold3d.Manifold.cylinder(2.0, 1.0, 1.0, int(n_theta), True))
+    mesh = solid.to_mesh64()
+    verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3].copy()
+    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3).copy()
+    verts.setflags(write=False)
+    faces.setflags(write=False)
+    return verts, faces

@@ -13,6 +13,10 @@ closer than 1e-7 of the diagonal), keeping the weld only if manifold3d still acc
 It does not simplify by default: manifold3d's simplification leaves long sliver triangles on flat
 faces, on which open3d's float32 point-to-mesh distance (METRICS.md ``cd``) errs by up to 5e-4 of
 the diagonal (1.4e-5 on average on a pipe tee, measured); the welded grid mesh errs by < 1e-5.
+Exact boxes and cylinders are meshed with a few large triangles (:meth:`Primitive.solid_mesh`), whose
+booleans leave the same slivers (a flange's caps: 2.9e-4 of the diagonal); cleaning therefore also
+splits every edge longer than :data:`_MAX_EDGE_FRACTION` of the diagonal (manifold3d
+``refine_to_length``; a flange: 3.6k -> 66k triangles in 0.12 s, the error 8e-6 of the diagonal).
 """
 from __future__ import annotations
 
@@ -31,6 +35,8 @@ __all__ = ["evaluate", "mesh_of", "manifold_to_trimesh", "clean_solid", "is_soli
 CLEAN_TOLERANCE = 0.0
 #: Vertices closer than this fraction of the diagonal are welded.
 _WELD_FRACTION = 1e-7
+#: Cleaning splits the edges longer than this fraction of the diagonal.
+_MAX_EDGE_FRACTION = 0.02
 
 
 def evaluate(tree: "CSGTree", *, n_theta: int = 128, n_phi: int = 64, clean: bool = True):
@@ -112,8 +118,8 @@ def is_solid(mesh) -> bool:
 
 
 def clean_solid(solid, tolerance: float = CLEAN_TOLERANCE):
-    """Weld vertices equal in float32 or closer than 1e-7 x diagonal and drop the faces this
-    collapses; the weld is kept only if manifold3d accepts the result.
+    """Split edges longer than 2 % of the diagonal, weld vertices equal in float32 or closer than 1e-7 x
+    diagonal and drop the faces this collapses; the weld is kept only if manifold3d accepts the result.
 
     ``tolerance > 0`` first simplifies (manifold3d) within ``tolerance`` x diagonal: far fewer
     triangles, but long slivers on flat faces. An empty solid is returned as is.
@@ -125,6 +131,7 @@ def clean_solid(solid, tolerance: float = CLEAN_TOLERANCE):
     box = np.asarray(solid.bounding_box(), dtype=np.float64)
     diag = float(np.linalg.norm(box[3:] - box[:3]))
     simple = solid.as_original().simplify(tolerance * diag) if tolerance > 0 else solid
+    simple = simple.refine_to_length(_MAX_EDGE_FRACTION * diag)
     mesh = simple.to_mesh64()
     verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)

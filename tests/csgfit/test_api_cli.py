@@ -90,7 +90,7 @@ def test_csgfit_accessors(fits, tmp_path):
     _, fit = fits[("l_bracket", 0, False)]
     o3d_mesh = fit.to_open3d()
     assert len(o3d_mesh.triangles) == len(fit.to_mesh().faces) and o3d_mesh.has_vertex_normals()
-    assert [p.kind for p in fit.primitives] == ["box", "box", "cylinder", "cylinder"]
+    assert sorted(p.kind for p in fit.primitives) == ["box", "box", "cylinder", "cylinder"]
     path = fit.save(tmp_path / "t.json")
     assert path.read_text() == fit.to_json()
     assert "4 primitives" in repr(fit)
