@@ -103,7 +103,9 @@ def segment_ransac_dbscan(data: Preprocessed, settings, *, seed: int = 0, output
     """Cylinder-first RANSAC shapes + DBSCAN pieces + free clusters on the preprocessed cloud."""
     from .segmentation import segment
 
-    return Segmented(data.pre, segment(data.pre.points, data.pre.normals, config=settings, seed=seed))
+    # the preprocessed cloud as is: passed as points + normals it would be preprocessed again and its estimated
+    # normals taken for the scanner's (no ray-parity repair of the patches the orientation linked wrongly)
+    return Segmented(data.pre, segment(data.pre, config=settings, seed=seed))
 
 
 def fit_regpn_refine(data: Segmented, settings, *, seed: int = 0, output: OutputConfig) -> Fitted:

@@ -83,6 +83,8 @@ _COMMON_PRE = {
 #: Design intent (csgfit.snap), a step of both assembly stages; sigma: the scan's noise (the estimate, or the
 #: points' robust scatter about the tree when larger).
 _SNAP = {
+    "plane_holes": _bool(True, "round gaps in a face's points (holes whose wall the scanner barely saw) become "
+                         "hole walls of the assembly"),
     "snap": _bool(True, "snap axes parallel / perpendicular / coaxial, equal radii equal and dimensions to the "
                   "grid, each only when it costs less than the noise"),
     "snap_angle_deg": _float(2.0, 0.0, 20.0, "axes within this angle become parallel / perpendicular"),

@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -24,7 +24,9 @@ from ..csg.evaluate import is_solid
 from ..geometry import frame_from_axis, sample_surface, surface_distance
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
+from .holes import hole_wall, plane_holes
 from .labels import labelled_samples
+from .surfaces import CylinderSurface
 from .search import apply_sequence, search
 
 __all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree"]
@@ -43,7 +45,8 @@ class BuildConfig:
     sample offset as a fraction of the diagonal ("auto": adaptive); n_volume_samples: labelled volume
     samples; split_components: search each part of the candidates' overlap graph alone;
     mesh_resolution: the output section's grid; cd_trials: primitives tried for removal under the Chamfer
-    check (0: off); cell_frames: frames that also get cell-decomposition boxes; snap, snap_angle_deg,
+    check (0: off); cell_frames: frames that also get cell-decomposition boxes; plane_holes: round gaps in
+    the faces become hole walls (:mod:`csgfit.assemble.holes`); snap, snap_angle_deg,
     snap_grid, snap_cost_frac: design intent after the build (:mod:`csgfit.snap`, applied by the stage).
     """
 
@@ -54,6 +57,7 @@ class BuildConfig:
     min_gain: float = _D["min_gain"]
     beam_width: int = _D["beam_width"]
     split_components: bool = _D["split_components"]
+    plane_holes: bool = _D["plane_holes"]
     snap: bool = _D["snap"]
     snap_angle_deg: float = _D["snap_angle_deg"]
     snap_grid: float | str = _D["snap_grid"]
@@ -104,15 +108,26 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     tol = max(2.5 * noise_sigma, 1.5 * spacing, 1e-3 * diag)
 
     surfaces = surfaces_from_segments(P, Nn, segments)
+    PL, NL = P, Nn  # the points the labels and cell votes see: the scan, and the hole walls it missed
+    holes = plane_holes(P, Nn, surfaces.planes, tol=tol, cylinders=surfaces.cylinders) if cfg.plane_holes else []
+    if holes:
+        walls = [hole_wall(h) for h in holes]
+        start = np.cumsum([len(P)] + [len(w[0]) for w in walls])
+        PL, NL = np.concatenate([P] + [w[0] for w in walls]), np.concatenate([Nn] + [w[1] for w in walls])
+        extra = tuple(CylinderSurface(h.axis, h.centre - 0.5 * h.depth * h.axis, h.radius, -0.5 * h.depth,
+                                      0.5 * h.depth, False, np.arange(start[i], start[i + 1]))
+                      for i, h in enumerate(holes))
+        surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
+    timings["holes"] = len(holes)
     frames = dominant_frames(surfaces, P, cfg.max_frames)
     free_c = [(prim, stats, _role_from_normals(prim, P[np.asarray(idx)], Nn[np.asarray(idx)]))
               for prim, stats, idx in free]
     cands = generate_candidates(P, surfaces, frames, tol=tol, free=free_c, max_depths=cfg.max_depths,
-                                normals=Nn, cell_frames=cfg.cell_frames)
+                                normals=NL if holes else Nn, cell_frames=cfg.cell_frames, vote_points=PL)
     timings["candidates"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    samples = labelled_samples(P, Nn, noise_sigma=noise_sigma, spacing=spacing, n_surface=cfg.n_surface,
+    samples = labelled_samples(PL, NL, noise_sigma=noise_sigma, spacing=spacing, n_surface=cfg.n_surface,
                                n_volume=cfg.n_volume_samples, seed=seed,
                                eps=None if cfg.epsilon_frac == "auto" else cfg.epsilon_frac * diag)
     inside = inside_matrix(cands, samples.points, frames)

@@ -35,13 +35,14 @@ __all__ = ["Candidate", "Surfaces", "PlaneSurface", "CylinderSurface", "SphereSu
 
 
 def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=(), max_depths: int = 3,
-                        normals=None, cell_frames: int = 2):
+                        normals=None, cell_frames: int = 2, vote_points=None):
     """All candidate solids and cavities (deduplicated, in a deterministic order).
 
     ``tol``: position tolerance for snapping/merging (scan units); ``free``: sequence of
     ``(Primitive, FitStats | None, role)`` for fitted free clusters. With ``normals``, the first
     ``cell_frames`` frames also get cell boxes: the plane offsets cut the bounding box into cells, each
-    labelled by a normal vote at its centre, and maximal boxes of solid (and of empty) cells are added.
+    labelled by a normal vote at its centre, and maximal boxes of solid (and of empty) cells are added;
+    ``vote_points`` (default ``points``) are the points of that vote, one per row of ``normals``.
 
     Shapes: points (N, 3), normals (N, 3) -> list of Candidate
     """
@@ -53,7 +54,8 @@ def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=
     for fi, F in enumerate(frames):
         out.extend(_frame_boxes(P, surfaces.planes, F, fi, tol, margin, max_depths))
         if normals is not None and fi < cell_frames:
-            out.extend(cell_boxes(P, np.asarray(normals, float), surfaces.planes, F, fi, tol, margin))
+            V = P if vote_points is None else np.asarray(vote_points, float)
+            out.extend(cell_boxes(V, np.asarray(normals, float), surfaces.planes, F, fi, tol, margin))
     for cyl in surfaces.cylinders:
         out.extend(_cylinder_candidates(P, cyl, surfaces.planes, frames, tol, margin))
     for sph in surfaces.spheres:

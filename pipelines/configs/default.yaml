@@ -49,6 +49,7 @@ assemble:
   size_penalty: 0.001       # objective cost per primitive (fewer primitives at equal fit)
   min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
                             # surface samples' weight); 0: any gain
+  plane_holes: true         # round gaps in a face (bolt holes, bores the scanner barely saw into) are holes
   snap: true                # design intent: parallel / coaxial axes, equal radii, dimensions on the grid
   snap_angle_deg: 2.0       # axes within 2 degrees become exactly parallel / perpendicular
   snap_grid: auto           # rounding step (scan units); auto = largest 1 or 5 x 10^k <= noise sigma / 2

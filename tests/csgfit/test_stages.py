@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+import numpy as np
 import pytest
 
 import pipelines
@@ -36,8 +37,9 @@ def _recording(cls, seen: set):
 
 @pytest.fixture(scope="module")
 def scan():
-    # cylinders and free clusters where they meet (two of them get fitted): every setting has work to do
-    return scan_scene(make_scene("pipe_tee", 0), 4000, seed=0)[0]
+    # cylinders and free clusters where they meet (two of them get fitted): every setting has work to do; with
+    # the scan's normals (estimated ones put the crease points on the faces: no free cluster is left to fit)
+    return np.c_[scan_scene(make_scene("pipe_tee", 0), 4000, seed=0)]
 
 
 @pytest.mark.parametrize("run", list(_RUNS))

@@ -1,0 +1,204 @@
+"""Holes a scanner barely sees: round gaps in a plane's points become hole walls for the assembly.
+
+A structured-light or ToF scanner sees into a bore or a bolt hole only at steep angles: a few points of its
+wall near the rim, often none (a 4 mm bolt hole through a 10 mm flange, six views: no cylinder segment at
+all). What every view does see is the face the hole goes through, with a round gap in it. Without wall points
+the assembly has no cavity candidate and, worse, labels the hole's volume as material (the normal vote of the
+face around it), so the fitted part comes back without its holes.
+
+:func:`plane_holes` finds those gaps: the plane's points on an occupancy grid of 1.5 point spacings, the
+empty cells that the face surrounds (components not touching the grid's border), kept when they are round
+(the nearest rim point's distance from the gap's centre in 32 directions varies by at most 0.6 cells or 6 %
+of the radius, every direction has a rim point, the gap fills about that circle) and when nothing stands on
+the face there (a boss, or whatever occludes the face, has points above it). The radius is the median of
+those 32 distances less half the face's point spacing (the nearest samples lie past the edge; measured on the
+virtual scans of tests/csgfit/test_holes.py: bolt holes of 2.09 mm found at 2.06-2.16 mm). The hole reaches
+into the part along the face's inward normal down to the first points in its column (a blind hole's bottom)
+or the first layer of the far face around the gap (where the material around a through hole ends; the part's
+far side when that face is unseen).
+
+:func:`hole_wall` then writes the wall the scanner did not see: points on the hole's cylinder at the density
+of the face, normals towards the axis. The assembly adds them to the labelled samples and gets the hole as
+a cylinder surface; the scan distances and the reported metrics use the real points only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ..geometry import circle_fit, orthonormal_basis
+
+__all__ = ["PlaneHole", "plane_holes", "hole_wall"]
+
+#: Plane segments with fewer points are not searched for holes.
+MIN_PLANE_POINTS = 60
+#: Grid cell edge, in the face's own point spacings.
+CELL_SPACINGS = 1.5
+#: A gap must be at least this wide (radius, in cells): single missing cells are sampling, not holes.
+MIN_RADIUS_CELLS = 1.5
+#: Directions around a gap's centre for the rim radius.
+RIM_DIRECTIONS = 32
+#: Points in the column above the face (more than this many) mean something stands there.
+MAX_POINTS_ABOVE = 2
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneHole:
+    """A round gap in plane ``plane``: ``axis`` is the face's outward normal (the hole goes into the part along
+    ``-axis``), ``centre`` on the face, ``radius``, ``depth`` (how far the hole reaches into the material),
+    ``through`` (no bottom seen: the column is empty down to where the material ends), ``spacing`` (the face's
+    point spacing)."""
+
+    plane: int
+    axis: np.ndarray
+    centre: np.ndarray
+    radius: float
+    depth: float
+    through: bool
+    spacing: float
+
+
+def plane_holes(points, normals, planes, *, tol: float, cylinders=()) -> list[PlaneHole]:
+    """Round gaps in the points of each plane surface (see the module docstring).
+
+    points, normals : the scan (unit outward normals); planes : :class:`~csgfit.assemble.surfaces.PlaneSurface`
+    sequence; tol : the assembly's position tolerance (scan units); cylinders : the detected cylinder
+    surfaces: a gap that is one of their holes already is left to them.
+
+    Shapes: points (N, 3), normals (N, 3) -> list of PlaneHole
+    """
+    P, Nn = np.asarray(points, float), np.asarray(normals, float)
+    if len(P) == 0:
+        return []
+    tree = cKDTree(P)
+    out: list[PlaneHole] = []
+    for k, pl in enumerate(planes):
+        idx = np.asarray(pl.indices)
+        if len(idx) < MIN_PLANE_POINTS:
+            continue
+        for hole in _gaps(P, Nn, idx, np.asarray(pl.normal, float), float(pl.offset), tree, tol, k):
+            if not any(_same_hole(hole, c) for c in cylinders) and not any(_same_hole(hole, o) for o in out):
+                out.append(hole)  # a through hole is seen from both faces: the first one stands for it
+    return out
+
+
+def hole_wall(hole: PlaneHole, spacing: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Oriented points of the hole's unseen wall: its cylinder from the face down to ``depth``, at the face's
+    point spacing (or ``spacing``), normals pointing to the axis (out of the part, into the hole).
+
+    Shapes: -> points (K, 3), normals (K, 3)
+    """
+    s = float(spacing or hole.spacing)
+    a = hole.axis
+    x, y = orthonormal_basis(a)
+    n_around = max(12, int(np.ceil(2 * np.pi * hole.radius / s)))
+    n_down = max(2, int(np.ceil(hole.depth / s)))
+    theta = (np.arange(n_around) + 0.5) * (2 * np.pi / n_around)
+    t = -(np.arange(n_down) + 0.5) * (hole.depth / n_down)
+    radial = np.cos(theta)[:, None] * x + np.sin(theta)[:, None] * y  # (A, 3)
+    pts = hole.centre + hole.radius * radial[:, None, :] + t[None, :, None] * a
+    nrm = np.broadcast_to(-radial[:, None, :], pts.shape)
+    return pts.reshape(-1, 3), np.ascontiguousarray(nrm.reshape(-1, 3))
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+def _gaps(P, N, idx, normal, offset, tree, tol, plane_index):
+    q = P[idx]
+    ex, ey = orthonormal_basis(normal)
+    uv = np.c_[q @ ex, q @ ey]
+    d2, _ = cKDTree(uv).query(uv, k=2)
+    s = float(np.median(d2[:, 1]))
+    if s <= 0:
+        return []
+    h = CELL_SPACINGS * s
+    lo = uv.min(0) - h
+    cell = np.floor((uv - lo) / h).astype(np.int64)
+    dims = cell.max(0) + 2
+    if dims[0] * dims[1] > 4_000_000:  # a face far larger than its spacing suggests: not a sampled face
+        return []
+    occ = np.zeros(dims, bool)
+    occ[cell[:, 0], cell[:, 1]] = True
+    lab, n = ndimage.label(~occ)
+    if n == 0:
+        return []
+    border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    uv_tree = cKDTree(uv)
+    heights = P @ normal
+    lo_all, hi_all = float(heights.min()), float(heights.max())
+    out = []
+    for c in range(1, n + 1):
+        if c in border or sizes[c] < np.pi * MIN_RADIUS_CELLS ** 2:
+            continue
+        cells = np.argwhere(lab == c)
+        centre2 = lo + (cells.mean(0) + 0.5) * h
+        r_eq = h * np.sqrt(sizes[c] / np.pi)
+        # the rim: face points next to the gap (within two cells of one of its cells)
+        near = uv_tree.query_ball_point(lo + (cells + 0.5) * h, r=2.0 * h)
+        rim = np.unique(np.concatenate([np.asarray(v, dtype=np.int64) for v in near])) if len(near) else []
+        if len(rim) < 12:
+            continue
+        fit = circle_fit(uv[rim, 0], uv[rim, 1])
+        if fit is None:
+            continue
+        cx, cy, _ = fit
+        rel = uv[rim] - (cx, cy)
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        ang = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * RIM_DIRECTIONS).astype(int)
+        ang = np.minimum(ang, RIM_DIRECTIONS - 1)
+        inner = np.full(RIM_DIRECTIONS, np.inf)
+        np.minimum.at(inner, ang, dist)
+        if np.isinf(inner).sum() > RIM_DIRECTIONS // 8:  # the rim does not go round
+            continue
+        inner = inner[np.isfinite(inner)]
+        r_rim = float(np.median(inner))
+        spread = float(np.sqrt(np.mean((inner - r_rim) ** 2)))
+        if spread > max(0.6 * h, 0.06 * r_rim) or not 0.5 < (r_eq / max(r_rim, 1e-12)) ** 2 < 1.5:
+            continue
+        radius = r_rim - 0.5 * s
+        if radius < MIN_RADIUS_CELLS * h * 0.5:
+            continue
+        centre = cx * ex + cy * ey + offset * normal
+        # nothing may stand on the face over the gap; the first points in the column below it are the hole's
+        # bottom, the first layer of the far face around it (normals opposite) where the material ends
+        extent = offset - lo_all
+        mid = 0.5 * (lo_all + hi_all)
+        col = np.asarray(tree.query_ball_point(centre + (mid - offset) * normal,
+                                               r=0.5 * (hi_all - lo_all) + 3 * radius + 4 * h), dtype=np.int64)
+        rel = P[col] - centre
+        t = rel @ normal
+        out_dir = rel - np.outer(t, normal)
+        radial = np.linalg.norm(out_dir, axis=1)
+        inside = radial < 0.8 * radius
+        if (inside & (t > tol)).sum() > MAX_POINTS_ABOVE:
+            continue
+        # a shaft through a collar leaves the same gap in the collar's face: its wall faces away from the axis
+        band = (radial > 0.8 * radius) & (radial < 1.2 * radius + h) & (np.abs(t) > tol)
+        facing = np.einsum("ij,ij->i", N[col][band], out_dir[band]) / np.maximum(radial[band], 1e-12)
+        if (facing > 0.5).sum() > max(MAX_POINTS_ABOVE, (facing < -0.5).sum()):
+            continue
+        bottom = _third_nearest(-t[inside & (t < -tol)])
+        far_face = (radial > 1.1 * radius) & (radial < radius + 4 * h) & (t < -tol) & \
+            (N[col] @ normal < -0.9)
+        depth = min(bottom, _third_nearest(-t[far_face]), extent)
+        if depth <= 2 * tol:
+            continue
+        out.append(PlaneHole(plane_index, normal.copy(), centre, float(radius), float(depth), bool(depth < bottom), s))
+    return out
+
+
+def _third_nearest(depths: np.ndarray) -> float:
+    """The third smallest depth (one or two stray points do not end a hole); inf when there are fewer."""
+    return float(np.partition(depths, 2)[2]) if len(depths) >= 3 else float("inf")
+
+
+def _same_hole(hole: PlaneHole, cyl) -> bool:
+    """A hole cylinder (a detected one, not a boss, or another gap's) on the gap's axis and about its radius."""
+    if getattr(cyl, "outward", False) or abs(float(np.asarray(cyl.axis) @ hole.axis)) < 0.99:
+        return False
+    d = hole.centre - np.asarray(cyl.centre, float)
+    off = np.linalg.norm(d - (d @ hole.axis) * hole.axis)
+    return bool(off < 0.25 * hole.radius and abs(float(cyl.radius) - hole.radius) < 0.25 * hole.radius)
