@@ -145,10 +145,20 @@ def _gaps(P, N, idx, normal, offset, tree, tol, plane_index):
         if fit is None:
             continue
         cx, cy, _ = fit
-        rel = uv[rim] - (cx, cy)
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        ang = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * RIM_DIRECTIONS).astype(int)
-        ang = np.minimum(ang, RIM_DIRECTIONS - 1)
+        for _ in range(3):  # the edge: the nearest rim point in each direction; the centre: a circle through them
+            rel = uv[rim] - (cx, cy)
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            ang = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * RIM_DIRECTIONS).astype(int)
+            ang = np.minimum(ang, RIM_DIRECTIONS - 1)
+            order = np.lexsort((dist, ang))
+            first = order[np.r_[True, ang[order][1:] != ang[order][:-1]]]
+            edge = circle_fit(uv[rim[first], 0], uv[rim[first], 1]) if len(first) >= 8 else None
+            if edge is None:
+                break
+            # directions whose nearest point stands back from the edge (a sparse spot) do not move the centre
+            keep = first[np.hypot(*(uv[rim[first]] - edge[:2]).T) <= edge[2] + 0.5 * s]
+            edge = circle_fit(uv[rim[keep], 0], uv[rim[keep], 1]) if len(keep) >= 8 else edge
+            cx, cy, _ = edge
         inner = np.full(RIM_DIRECTIONS, np.inf)
         np.minimum.at(inner, ang, dist)
         if np.isinf(inner).sum() > RIM_DIRECTIONS // 8:  # the rim does not go round
@@ -201,4 +211,4 @@ def _same_hole(hole: PlaneHole, cyl) -> bool:
         return False
     d = hole.centre - np.asarray(cyl.centre, float)
     off = np.linalg.norm(d - (d @ hole.axis) * hole.axis)
-    return bool(off < 0.25 * hole.radius and abs(float(cyl.radius) - hole.radius) < 0.25 * hole.radius)
+    return bool(off < 0.5 * hole.radius and abs(float(cyl.radius) - hole.radius) < 0.25 * hole.radius)

@@ -1,0 +1,87 @@
+"""Holes a scanner barely sees: round gaps in a face are found, measured and given walls; bosses and shafts are not."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+
+from csgfit.assemble.holes import hole_wall, plane_holes
+from csgfit.assemble.surfaces import PlaneSurface
+from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+from csgfit.scenes import make_scene, posed_tree
+
+
+def _faces(points, normal, offsets, tol):
+    """PlaneSurfaces of the points within ``tol`` of the planes ``normal . x = offset`` (outward ``±normal``)."""
+    out = []
+    for off, sign in offsets:
+        idx = np.flatnonzero(np.abs(points @ normal - off) < tol)
+        out.append(PlaneSurface(sign * normal, sign * off, idx))
+    return out
+
+
+def _normals(points, mesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    tri = scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))["primitive_ids"].numpy()
+    return mesh.face_normals[tri]
+
+
+def test_the_bolt_holes_of_a_scanned_flange_come_back_measured():
+    # a flange (disc, bore, four 2.09 mm bolt holes through 9.6 mm) from the six-view scanner, xyz only: the
+    # scanner sees next to nothing of the bolt holes' walls, only the round gaps in the two faces
+    from csgfit import fit_primitives
+
+    scene = make_scene("flange", 0)
+    scan = virtual_scan(scene.mesh, replace(SCANNER_PRESETS["full_clean"], points=20000), seed=0)
+    truth = {p.name: p for p in posed_tree(scene.tree, scan).primitives()}
+    fit = fit_primitives(scan.points, seed=0, threads=1)
+    assert fit.metrics["n_prims"] == 6 and fit.metrics["verdict"] == "good"
+    axis = truth["disc"].matrix[:, 2]
+    bolts = [p for n, p in truth.items() if n.startswith("bolt")]
+    small = [p for p in fit.primitives if p.kind == "cylinder" and p.scale[0] < 5.0]
+    assert len(small) == 4
+    for b in bolts:
+        off = [np.linalg.norm(np.cross(p.translation - b.translation, axis)) for p in small]
+        p = small[int(np.argmin(off))]
+        assert min(off) < 0.3 and abs(float(p.matrix[:, 2] @ axis)) > 0.999  # measured 0.09-0.23 mm off the axis
+        assert p.scale[0] == pytest.approx(b.scale[0], abs=0.15)  # 2.087 mm: measured 2.11-2.16 mm
+
+
+def test_a_shaft_through_a_collar_and_a_boss_on_a_plate_are_no_holes():
+    shaft = trimesh.creation.cylinder(radius=10.0, height=60.0, sections=128)
+    collar = trimesh.creation.cylinder(radius=25.0, height=8.0, sections=128)
+    boss = trimesh.creation.cylinder(radius=6.0, height=10.0, sections=128).apply_translation((0, 0, 9.0))
+    plate = trimesh.creation.box((60.0, 60.0, 8.0))
+    for mesh in (trimesh.boolean.union([shaft, collar], engine="manifold"),
+                 trimesh.boolean.union([plate, boss], engine="manifold")):
+        cfg = replace(SCANNER_PRESETS["full_clean"], points=20000, random_pose=False)
+        scan = virtual_scan(mesh, cfg, seed=1)
+        normals = _normals(scan.points, scan.mesh)
+        z = np.array([0.0, 0.0, 1.0])
+        planes = _faces(scan.points, z, [(4.0, 1.0), (-4.0, -1.0)], 0.3)
+        assert plane_holes(scan.points, normals, planes, tol=0.8) == []
+
+
+def test_a_plate_hole_seen_from_above_is_found_and_its_wall_is_written():
+    plate = trimesh.creation.box((60.0, 40.0, 6.0))
+    hole = trimesh.creation.cylinder(radius=4.0, height=20.0, sections=128).apply_translation((10.0, 5.0, 0.0))
+    part = trimesh.boolean.difference([plate, hole], engine="manifold")
+    cfg = replace(SCANNER_PRESETS["top4_noisy"], points=20000, random_pose=False, stray_frac=0.0)
+    scan = virtual_scan(part, cfg, seed=2)
+    normals = _normals(scan.points, scan.mesh)
+    planes = _faces(scan.points, np.array([0.0, 0.0, 1.0]), [(3.0, 1.0)], 0.2)
+    (found,) = plane_holes(scan.points, normals, planes, tol=0.6)
+    # measured: centre 0.03 mm off, radius 3.92 mm, depth 6.02 mm
+    assert np.linalg.norm(found.centre[:2] - (10.0, 5.0)) < 0.2 and found.radius == pytest.approx(4.0, abs=0.2)
+    assert found.depth == pytest.approx(6.0, abs=0.6)  # the plate's thickness from its rim (underside unseen)
+    pts, nrm = hole_wall(found)
+    radial = pts[:, :2] - found.centre[:2]
+    assert np.allclose(np.linalg.norm(radial, axis=1), found.radius)
+    assert np.allclose(np.einsum("ij,ij->i", nrm[:, :2], radial) / found.radius, -1.0)  # towards the axis
+    assert pts[:, 2].max() < 3.0 and pts[:, 2].min() > 3.0 - found.depth
+    assert len(pts) == pytest.approx(2 * np.pi * found.radius * found.depth / found.spacing ** 2, rel=0.3)

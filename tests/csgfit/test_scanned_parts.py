@@ -1,0 +1,45 @@
+"""Scanner-like regression parts: the default pipeline on virtual scans (xyz only, mm, random pose), thresholds
+measured; and the segmentation stage repairs the orientation of estimated normals."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from csgfit import fit_primitives
+from csgfit.csg.evaluate import mesh_of
+from csgfit.metrics import evaluate_prediction
+from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+from csgfit.scenes import make_scene, posed_tree, scan_scene
+
+# (kind, scene seed, scanner preset, primitives, max CD_norm, min IoU); measured at 20,000 points, seed 0:
+CASES = [
+    ("l_bracket", 0, "full_noisy", 4, 0.0022, 0.975),    # 0.0018 / 0.9818: both holes (the base's from its gap)
+    ("plate_holes", 5, "top4_noisy", 5, 0.0023, 0.970),  # 0.0019 / 0.9745: seen from above only
+    ("shaft_collar", 0, "full_noisy", 2, 0.0025, 0.990),  # 0.0021 / 0.9934: the shaft's gap in the collar is no hole
+]
+
+
+@pytest.mark.parametrize("kind, seed, preset, prims, max_cd, min_iou", CASES)
+def test_scanner_like_part(kind, seed, preset, prims, max_cd, min_iou):
+    scene = make_scene(kind, seed)
+    scan = virtual_scan(scene.mesh, replace(SCANNER_PRESETS[preset], points=20000), seed=seed)
+    fit = fit_primitives(scan.points, seed=0, threads=1)
+    ev = evaluate_prediction(mesh_of(posed_tree(scene.tree, scan)), fit.to_mesh(), score_iou=True)
+    assert fit.metrics["n_prims"] == prims and fit.metrics["verdict"] == "good" and not fit.metrics["fallback"]
+    assert ev["cd"] <= max_cd and ev["iou"] >= min_iou
+
+
+def test_the_segmentation_stage_repairs_estimated_normals_only(monkeypatch):
+    import csgfit.segmentation as seg
+
+    calls = []
+    original = seg.inward_patches
+    monkeypatch.setattr(seg, "inward_patches", lambda *a, **k: calls.append(1) or original(*a, **k))
+    pts, nrm = scan_scene(make_scene("l_bracket", 0), 3000, seed=0)
+    fit = fit_primitives(pts, seed=0, threads=1)
+    assert calls == [1]  # estimated normals: each patch voted outward by ray parity
+    assert fit.details.segmentation.preprocessed is fit.details.pre  # the cloud preprocessed once
+    fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
+    assert calls == [1]  # the scanner's own normals are trusted
