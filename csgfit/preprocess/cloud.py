@@ -28,6 +28,7 @@ _NOISE_MIN_NEIGHBOURS = 8
 _NOISE_RADIUS_SIGMAS = 10.0
 _MAX_NOISE_K = 96
 _NOISE_PROBES = 5000
+_ROUGH_K = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +151,8 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
     estimated = nrm is None
     spacing = float(np.median(dist[:, 1]))
     if estimated:
-        rough = _noise_sigma(pts, pca_normals, nbr, rms, oriented=False)
+        near = nbr[:, :_ROUGH_K + 1]  # a thin wall's far side and a crease stay out of the first estimate
+        rough = _noise_sigma(pts, local_planes(pts, near)[0], near, local_planes(pts, near)[1], oriented=False)
         nrm = estimate_normals(pts, tree, pca_normals, nbr, rough, spacing)
     else:
         length = np.linalg.norm(nrm, axis=1)

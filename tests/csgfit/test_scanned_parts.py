@@ -43,3 +43,20 @@ def test_the_segmentation_stage_repairs_estimated_normals_only(monkeypatch):
     assert fit.details.segmentation.preprocessed is fit.details.pre  # the cloud preprocessed once
     fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
     assert calls == [1]  # the scanner's own normals are trusted
+
+
+def test_a_thin_plate_is_not_noise():
+    # the two faces of a 1.5 mm plate, 4.5 point spacings apart: a 30-point neighbourhood reaches the far face,
+    # whose offset the first noise estimate took for noise (0.74 mm on this clean sample), which then spoiled
+    # the orientation (and the RANSAC tolerance merged both faces into one plane)
+    import trimesh
+
+    from csgfit.preprocess.cloud import preprocess
+
+    plate = trimesh.creation.box((80.0, 60.0, 1.5))
+    pts, faces = trimesh.sample.sample_surface(plate, 20000, seed=0)
+    pre = preprocess(pts)
+    assert pre.noise_sigma < 0.05 * pre.spacing  # measured 0.0 (0.736 before)
+    true = plate.face_normals[faces]
+    out = np.einsum("ij,ij->i", pre.normals, true[pre.kept_index])
+    assert np.mean(out > 0) > 0.99
