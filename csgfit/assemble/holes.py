@@ -134,7 +134,6 @@ def _gaps(P, N, idx, normal, offset, tree, tol, plane_index):
         if c in border or sizes[c] < np.pi * MIN_RADIUS_CELLS ** 2:
             continue
         cells = np.argwhere(lab == c)
-        centre2 = lo + (cells.mean(0) + 0.5) * h
         r_eq = h * np.sqrt(sizes[c] / np.pi)
         # the rim: face points next to the gap (within two cells of one of its cells)
         near = uv_tree.query_ball_point(lo + (cells + 0.5) * h, r=2.0 * h)
