@@ -118,12 +118,11 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
                                       0.5 * h.depth, False, np.arange(start[i], start[i + 1]))
                       for i, h in enumerate(holes))
         surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
-    timings["holes"] = len(holes)
     frames = dominant_frames(surfaces, P, cfg.max_frames)
     free_c = [(prim, stats, _role_from_normals(prim, P[np.asarray(idx)], Nn[np.asarray(idx)]))
               for prim, stats, idx in free]
     cands = generate_candidates(P, surfaces, frames, tol=tol, free=free_c, max_depths=cfg.max_depths,
-                                normals=NL if holes else Nn, cell_frames=cfg.cell_frames, vote_points=PL)
+                                normals=NL, cell_frames=cfg.cell_frames, vote_points=PL)
     timings["candidates"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -155,7 +154,7 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
         "n_candidates": len(cands), "n_frames": len(frames), "n_components": res.components,
         "label_error": (label_err / total_w) if np.isfinite(label_err) else None,
         "cd_scan": cd / diag if diag > 0 else cd, "fallback": fallback,
-        "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)),
+        "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)), "n_holes": len(holes),
     }
     timings["total"] = time.perf_counter() - t0
     return BuildResult(tree=tree, mesh=mesh, metrics=metrics, timings=timings)
