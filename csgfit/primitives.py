@@ -340,7 +340,7 @@ class Primitive:
         """
         if resolution is not None:
             n_theta, n_phi = resolution
-        kind = exact_kind(self) if self.kind not in revolved.REVOLVED_KINDS else None
+        kind = exact_kind(self)  # cones and tori are their own kind here: meshed by to_mesh
         if kind in ("box", "cylinder"):
             verts, faces = _exact_unit_mesh(kind, self.mesh_resolution(n_theta, n_phi)[0])
             return self.to_world(verts), faces

@@ -29,8 +29,8 @@ __all__ = ["body_indices", "without_bosses", "flat_capped", "extrusion_frame", "
 _ALIGNED = np.cos(np.radians(10.0))  # |n . a| above: a cap normal
 _ACROSS = np.sin(np.radians(10.0))  # |n . a| below: a side normal
 _MIN_HARMONIC, _MAX_HARMONIC = 3, 24
-_PRISM_SHARE = 0.8
-_FLAT_PROFILE = 100.0  # a prism's profile exponents (the refinement's bound)  # below this share of aligned / across normals the axis is sought as a revolution axis
+_PRISM_SHARE = 0.8  # below this share of aligned / across normals the axis is sought as a revolution axis
+_FLAT_PROFILE = 100.0  # a prism's profile exponents (the refinement's bound)
 
 
 def body_indices(segments) -> np.ndarray:
@@ -190,7 +190,7 @@ def is_template_like(prim) -> bool:
     profile), a cylinder (a circle on a prism profile) or a sphere / ellipsoid (a circle on a dome profile). The
     exact kind is then the better answer (parametric, analytic in CAD), so the body is not offered."""
     from ..describe import profile_kind, section_kind
-    from ..export import exact_kind
+    from ..primitives import exact_kind
 
     if exact_kind(prim) is not None:
         return True

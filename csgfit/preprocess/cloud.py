@@ -152,7 +152,8 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
     spacing = float(np.median(dist[:, 1]))
     if estimated:
         near = nbr[:, :_ROUGH_K + 1]  # a thin wall's far side and a crease stay out of the first estimate
-        rough = _noise_sigma(pts, local_planes(pts, near)[0], near, local_planes(pts, near)[1], oriented=False)
+        near_normals, near_rms = local_planes(pts, near)
+        rough = _noise_sigma(pts, near_normals, near, near_rms, oriented=False)
         nrm = estimate_normals(pts, tree, pca_normals, nbr, rough, spacing)
     else:
         length = np.linalg.norm(nrm, axis=1)

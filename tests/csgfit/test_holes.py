@@ -23,11 +23,13 @@ def _faces(points, normal, offsets, tol):
 
 
 def _normals(points, mesh):
+    """The true outward normal of each scan point: that of the nearest face of the scanned mesh."""
     import open3d as o3d
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    tri = scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))["primitive_ids"].numpy()
+    from csgfit.geometry import raycasting_scene
+
+    query = o3d.core.Tensor(points.astype(np.float32))
+    tri = raycasting_scene(mesh).compute_closest_points(query)["primitive_ids"].numpy()
     return mesh.face_normals[tri]
 
 
