@@ -33,7 +33,9 @@ _RUN = {"model": "regpn_plus", "model_kwargs": {}, "epochs": 40, "batch": 32, "l
 
 RECIPES: dict[str, dict] = {
     "default": {
-        "version": "1.0.0",
+        # 1.1.0: the same recipe on the faster set-abstraction index ops (numpy FPS, GEMM ball query): ~11 % more
+        # steps in the budget
+        "version": "1.1.0",
         "datasets": {
             # the Table III split (benchmarks/table3.py makes the same one), with pools for the augmentation
             "paper": {"preset": "paper", "train": 9300, "test": 2300, "points": 512, "pool": 1536,

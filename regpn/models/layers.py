@@ -91,6 +91,10 @@ class SharedMLP(nn.Module):
         return h.view(*lead, self.out_channels)
 
 
+#: Grouped rows per block of :class:`SetAbstraction` without autograd (16,384 x 64 float32 = 4 MiB).
+BLOCK_ROWS = 16384
+
+
 class SetAbstraction(nn.Module):
     """PointNet++ single-scale set abstraction: FPS centres, neighbourhoods, shared MLP, max-pool.
 
@@ -132,8 +136,16 @@ class SetAbstraction(nn.Module):
             pre = pre + features @ w[:, 3:].t()  # (B, N, C1)
         if b is not None:  # a folded BatchNorm's shift, added on N rows rather than S*K
             pre = pre + b
-        z = index_points(pre, nbr) - (new_xyz @ w[:, :3].t()).unsqueeze(2)  # (B, S, K, C1)
-        return new_xyz, torch.relu(self.mlp.after_first(z).amax(dim=2))
+        cen = (new_xyz @ w[:, :3].t()).unsqueeze(2)  # (B, S, 1, C1)
+        B, S, K = nbr.shape
+        # without autograd, blocks of centres whose (rows, C) tensors stay in the core's cache: 32 clouds x
+        # 128 centres x 16 neighbours as 4 blocks of 16,384 rows made the whole prediction ~10 % faster
+        # (2 threads); the same values (each centre's max-pool sees the same rows). Training keeps one block
+        # (autograd through the blocks measured no faster).
+        step = S if torch.is_grad_enabled() else max(1, BLOCK_ROWS // max(1, B * K))
+        pooled = [self.mlp.after_first(index_points(pre, nbr[:, s:s + step]) - cen[:, s:s + step]).amax(dim=2)
+                  for s in range(0, S, step)]  # (B, step, C) each
+        return new_xyz, torch.relu(pooled[0] if len(pooled) == 1 else torch.cat(pooled, dim=1))
 
     def forward_reference(self, xyz: torch.Tensor, features: torch.Tensor | None = None):
         """Textbook order (group, then the whole MLP); same result as :meth:`forward`."""

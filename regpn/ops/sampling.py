@@ -1,13 +1,16 @@
 """Point sampling for PointNet++-style set abstraction (pure torch, batched).
 
 Farthest point sampling loops over the ``npoint`` picks only; each pick is a handful of
-contiguous (B, N) tensor ops (~50 us at B = 32, N = 512). The loop runs with one intra-op
-thread: on the shared 2-core machine, letting torch split these tiny ops over 2 threads made
-FPS 20-50x slower (median 1.2 s instead of 24 ms for 32 x 512 -> 128) whenever the other core
-was busy.
+contiguous (B, N) array ops. The per-op cost, not the arithmetic, dominates (B = 32, N = 512: ~5 us of work
+per op), so CPU tensors run the loop in numpy (its ops cost ~1 us to start, torch's ~5-10 us): 32 x 512 -> 128
+in 4.3 ms instead of 8.5 ms (one thread), the same indices (the same float arithmetic in the same order);
+other devices keep the torch loop. The torch loop runs with one intra-op thread: on the shared 2-core
+machine, letting torch split these tiny ops over 2 threads made FPS 20-50x slower whenever the other
+core was busy.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from ..threads import thread_limit
@@ -37,25 +40,57 @@ def farthest_point_sample(
 
     Shapes: xyz (B, N, 3), start () or (B,) -> idx (B, npoint)
     """
-    with thread_limit(1, blas=False, openmp=False):
-        return _fps(xyz, npoint, start)
-
-
-def _fps(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:
     if xyz.ndim != 3 or xyz.shape[-1] != 3:
         raise ValueError(f"farthest_point_sample expects xyz of shape (B, N, 3), got {tuple(xyz.shape)}")
     B, N, _ = xyz.shape
     if not 1 <= npoint <= N:
         raise ValueError(f"npoint must be in [1, N={N}], got {npoint}")
+    if xyz.device.type == "cpu" and xyz.dtype in (torch.float32, torch.float64):
+        return _fps_numpy(xyz, npoint, start)
+    with thread_limit(1, blas=False, openmp=False):
+        return _fps(xyz, npoint, start)
+
+
+def _first_picks(start, B: int, N: int, device) -> torch.Tensor:
+    """(B, 1) long tensor of the first indices (0 when ``start`` is None)."""
+    if start is None:
+        return torch.zeros(B, 1, dtype=torch.long, device=device)
+    far = torch.as_tensor(start, dtype=torch.long, device=device).expand(B).reshape(B, 1).clone()
+    if bool((far < 0).any()) or bool((far >= N).any()):
+        raise ValueError(f"start indices must be in [0, N={N})")
+    return far
+
+
+def _fps_numpy(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:
+    """The loop of :func:`_fps` in numpy on coordinate planes; d2 = x^2 + y^2 + z^2 summed in that order."""
+    B, N, _ = xyz.shape
+    planes = np.ascontiguousarray(xyz.detach().numpy().transpose(2, 0, 1))  # (3, B, N)
+    far = _first_picks(start, B, N, "cpu")[:, 0].numpy()
+    rows = np.arange(B)
+    picks = np.empty((npoint, B), dtype=np.int64)
+    min_d2 = np.full((B, N), np.inf, dtype=planes.dtype)
+    d2 = np.empty_like(min_d2)
+    tmp = np.empty_like(min_d2)
+    for i in range(npoint):
+        picks[i] = far
+        centre = planes[:, rows, far]  # (3, B)
+        np.subtract(planes[0], centre[0, :, None], out=d2)
+        np.square(d2, out=d2)
+        for c in (1, 2):
+            np.subtract(planes[c], centre[c, :, None], out=tmp)
+            np.square(tmp, out=tmp)
+            d2 += tmp
+        np.minimum(min_d2, d2, out=min_d2)
+        far = min_d2.argmax(-1)
+    return torch.from_numpy(np.ascontiguousarray(picks.T))
+
+
+def _fps(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:
+    B, N, _ = xyz.shape
     device = xyz.device
     # Coordinate planes (3, B, N): every per-pick op is then a contiguous elementwise op.
     planes = xyz.detach().permute(2, 0, 1).contiguous()
-    if start is None:
-        far = torch.zeros(B, 1, dtype=torch.long, device=device)
-    else:
-        far = torch.as_tensor(start, dtype=torch.long, device=device).expand(B).reshape(B, 1).clone()
-        if bool((far < 0).any()) or bool((far >= N).any()):
-            raise ValueError(f"start indices must be in [0, N={N})")
+    far = _first_picks(start, B, N, device)
     picks = torch.empty(npoint, B, dtype=torch.long, device=device)
     min_d2 = torch.full((B, N), float("inf"), dtype=planes.dtype, device=device)
     gather_idx = far.unsqueeze(0).expand(3, B, 1)

@@ -184,6 +184,23 @@ def test_set_abstraction_first_layer_before_grouping_is_exact():
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)
 
 
+def test_set_abstraction_blocks_without_autograd_are_exact(monkeypatch):
+    """Without autograd the centres run in cache-sized blocks: the same output as one block / the reference."""
+    import regpn.models.layers as layers
+
+    torch.manual_seed(1)
+    sa = SetAbstraction(24, 0.8, 8, 5, (8, 16)).double().eval()
+    xyz = torch.randn(3, 64, 3, dtype=torch.float64)
+    f = torch.randn(3, 64, 5, dtype=torch.float64)
+    with torch.no_grad():
+        whole = sa(xyz, f)[1]
+        monkeypatch.setattr(layers, "BLOCK_ROWS", 3 * 8 * 5)  # blocks of 5 centres, the last one of 4
+        blocked = sa(xyz, f)[1]
+        ref = sa.forward_reference(xyz, f)[1]
+    torch.testing.assert_close(blocked, whole, rtol=0, atol=0)
+    torch.testing.assert_close(blocked, ref, rtol=1e-10, atol=1e-10)
+
+
 # -- regpn.losses ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("preset", ["paper", "wide", "industrial"])
 @pytest.mark.parametrize("log_exponents", [False, True])

@@ -52,6 +52,16 @@ def test_fps_start_and_determinism():
     assert torch.equal(farthest_point_sample(xyz, 20, start=3)[:, 0], torch.tensor([3, 3]))
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_fps_numpy_loop_equals_torch_loop(dtype):
+    """CPU tensors take the numpy loop; other devices the torch loop: the same picks (the same arithmetic)."""
+    from regpn.ops.sampling import _fps
+
+    xyz = _cloud(B=32, N=512, seed=7, dtype=dtype)
+    for start in (None, 11, torch.arange(32) * 3):
+        assert torch.equal(farthest_point_sample(xyz, 128, start=start), _fps(xyz, 128, start))
+
+
 def test_fps_spreads_points():
     """Unique picks, and the picked set's min pairwise distance beats random subsets (and is
     at least the covering radius of the picks, the FPS guarantee)."""
