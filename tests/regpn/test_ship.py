@@ -10,7 +10,7 @@ import torch
 
 from regpn.models import build_model
 from regpn.predict import WEIGHTS_DIR, Regressor
-from regpn.recipes import RECIPES, resolve_recipe
+from regpn.recipes import RECIPES, get_recipe, resolve_recipe
 from regpn.ship import code_commit, ensure_dataset, ship
 
 SCALE = 0.001
@@ -72,7 +72,7 @@ def test_scaled_recipe_end_to_end(tmp_path):
     reg = Regressor.from_checkpoint(out / "default.pt")
     assert reg.meta == meta == json.loads((out / "default.json").read_text())
     assert reg.predict(np.load(work / "data" / "paper-x0.001" / "test.npz")["points"][0]).shape == (10,)
-    assert meta["version"] == "1.0.0" and meta["recipe"] == "default" and meta["commit"] == code_commit()
+    assert meta["version"] == get_recipe("default")["version"] and meta["recipe"] == "default" and meta["commit"] == code_commit()
     assert meta["date"] == datetime.datetime.now(datetime.timezone.utc).date().isoformat()
     assert meta["recipe_config"] == resolve_recipe("default", scale=SCALE)
     assert meta["data_seeds"] == {"paper": 0, "paper_extra": 1, "paper_extra2": 2}
