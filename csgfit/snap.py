@@ -320,7 +320,9 @@ class _State:
         self.prims = list(tree.primitives())
         self.leaf = {n: i for i, n in enumerate(tree.leaves())}
         self.sdf = [_rule(p).sdf(p, points) for p in self.prims]
-        d, owner = self._combine(self.sdf)
+        self.parent = {c: n for n in tree.graph.nodes for c in tree.children(n)}
+        self.values = self._combine(self.sdf)
+        d, owner = self.values[0]
         d0 = np.abs(d[np.abs(d) <= max(3.0 * noise_sigma, spacing)])
         diag = float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 1.0
         self.sigma = max(float(noise_sigma), 1.4826 * float(np.median(d0)) if len(d0) else 0.0, 1e-6 * diag, 1e-12)
@@ -343,23 +345,44 @@ class _State:
         if prim == self.prims[k]:
             return True
         sdf = self.sdf[:k] + [_rule(prim).sdf(prim, self.P)] + self.sdf[k + 1:]
-        rms = self._rms(self._combine(sdf)[0])
+        # only the nodes above primitive k change: the others keep their values
+        values = dict(self.values)
+        node = next(n for n, i in self.leaf.items() if i == k)
+        values[node] = (sdf[k], values[node][1])
+        while node in self.parent:
+            node = self.parent[node]
+            values[node] = self._node_value(node, values)
+        rms = self._rms(values[0][0])
         ok = all(rms[i] - self.base[i] <= self.budget for i in self.counted)
         cost = max((rms[i] - self.now[i] for i in self.counted), default=0.0)
         self.snaps.append(Snap(k, prim.kind, what, float(cost), bool(ok), "" if ok else "cost"))
         if ok:
-            self.prims[k], self.sdf, self.now = prim, sdf, rms
+            self.prims[k], self.sdf, self.now, self.values = prim, sdf, rms, values
         return ok
 
     def _rms(self, d: np.ndarray) -> list:
         return [float(np.sqrt(np.mean(d[g] ** 2))) if len(g) else 0.0 for g in self.groups]
 
-    def _combine(self, sdf: list, node: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The tree's signed distance (negative inside) and, per point, the primitive it comes from."""
+    def _combine(self, sdf: list) -> dict:
+        """Every node's signed distance (negative inside) and, per point, the primitive it comes from:
+        {node: (d (N,), owner (N,))}; the root is node 0."""
+        values: dict = {}
+
+        def visit(node: int) -> None:
+            if self.tree.is_leaf(node):
+                values[node] = (sdf[self.leaf[node]], np.full(len(self.P), self.leaf[node]))
+                return
+            for c in self.tree.children(node):
+                visit(c)
+            values[node] = self._node_value(node, values)
+
+        visit(0)
+        return values
+
+    def _node_value(self, node: int, values: dict) -> tuple[np.ndarray, np.ndarray]:
+        """An inner node's (signed distance, owner) from its children's in ``values``."""
         t = self.tree
-        if t.is_leaf(node):
-            return sdf[self.leaf[node]], np.full(len(self.P), self.leaf[node])
-        parts = [self._combine(sdf, c) for c in t.children(node)]
+        parts = [values[c] for c in t.children(node)]
         d, own = np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
         if t.op(node) == "difference":
             d[1:] = -d[1:]

@@ -172,7 +172,9 @@ def tree_from_steps(steps, cands, points=None, diag: float | None = None, grow: 
     def factor(i):
         return 1.0 + grow * (1.0 + (0.618034 * i) % 1.0) if (only is None or i in only) else 1.0
 
-    leaves = [_leaf(cands[k], points, diag, factor(i)) for i, (_, k) in enumerate(steps)]
+    # one k-d tree of the scan for every leaf's coverage (it was built again per leaf)
+    kd = cKDTree(points) if points is not None and any(cands[k].fit is None for _, k in steps) else None
+    leaves = [_leaf(cands[k], points, diag, factor(i), kd) for i, (_, k) in enumerate(steps)]
     tree = leaves[0]
     i = 1
     while i < len(steps):
@@ -344,18 +346,20 @@ def _coincident_primitives(tree, mesh, diag) -> set:
             if np.any(np.abs(prim.surface_distance_approx(dup)) < 1e-6 * diag)}
 
 
-def _leaf(c: Candidate, points, diag, factor: float = 1.0):
+def _leaf(c: Candidate, points, diag, factor: float = 1.0, kd=None):
     from ..primitives import Primitive
     from ..csg.tree import CSGTree
 
     prim = c.primitive if c.primitive is not None else _to_prim(c)
     if factor != 1.0:
         prim = Primitive(prim.shape, prim.translation, prim.rotation, prim.scale * factor, prim.kind, prim.name)
-    stats = c.fit if c.fit is not None else (_leaf_stats(prim, points, diag) if points is not None else None)
+    stats = c.fit if c.fit is not None else (_leaf_stats(prim, points, diag, kd) if points is not None else None)
     return CSGTree.leaf(prim, stats)
 
 
-def _leaf_stats(prim, points, diag):
+def _leaf_stats(prim, points, diag, kd=None):
+    """FitStats of a leaf: scan points within 1 % of the diagonal of its surface, their rms distance, and the
+    share of its mesh vertices within that of a scan point (``kd``: a cKDTree of ``points``, else built here)."""
     from ..csg.tree import FitStats
 
     tol = 0.01 * diag
@@ -363,7 +367,7 @@ def _leaf_stats(prim, points, diag):
     near = np.abs(d) <= tol
     rmse = float(np.sqrt(np.mean(d[near] ** 2))) if near.any() else 0.0
     verts, _ = prim.to_mesh(32, 16)
-    dist, _ = cKDTree(points).query(verts)
+    dist, _ = (kd if kd is not None else cKDTree(points)).query(verts)
     coverage = float(np.mean(dist <= tol))
     return FitStats(points=int(near.sum()), rmse=rmse, coverage=coverage)
 

@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from regpn.threads import thread_limit
 
-__all__ = ["SearchResult", "search", "apply_sequence", "overlap_components", "box_components"]
+__all__ = ["SearchResult", "search", "merge_samples", "apply_sequence", "overlap_components", "box_components"]
 
 OPS = ("union", "difference", "intersection")
 
@@ -68,13 +68,38 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
         for comp in comps:
             cols = active.copy()
             cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
-            sub = inside[np.ix_(comp, np.nonzero(cols)[0])]
-            res = _search_component(sub, labels[cols], weight[cols], roles[comp], penalty, beam, max_steps,
+            sub, sub_labels, sub_weight = merge_samples(inside[np.ix_(comp, np.nonzero(cols)[0])], labels[cols],
+                                                        weight[cols])
+            res = _search_component(sub, sub_labels, sub_weight, roles[comp], penalty, beam, max_steps,
                                     intersection, min_gain, groups=None if groups is None else groups[comp])
             steps.extend((op, int(comp[k])) for op, k in res[0])
             err += res[1]
     # samples of components that stay empty still count when labelled inside (already in res[1])
     return SearchResult(tuple(steps), float(err), float(err + penalty * len(steps)), len(comps))
+
+
+def merge_samples(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray):
+    """Samples inside the same candidates and with the same label as one sample of their summed weight.
+
+    Every quantity of the search is a weighted sum over samples of a function of (membership bits, label),
+    so the merged problem has the same objective for every sequence (up to the order of the float sums);
+    samples deep in one region share their bits: InverseCSG 096's 808 candidates x 39,044 samples merge to
+    2,833 columns. Columns keep the order of their first sample.
+
+    Shapes: inside (K, S) bool, labels (S,), weight (S,) -> inside (K, U), labels (U,), weight (U,)
+    """
+    labels = np.asarray(labels, bool)
+    if inside.shape[1] == 0:
+        return inside, labels, np.asarray(weight, float)
+    packed = np.ascontiguousarray(np.packbits(np.vstack([inside, labels[None]]), axis=0).T)  # (S, bytes)
+    keys = packed.view(np.dtype((np.void, packed.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    w = np.bincount(rank[inverse.ravel()], weights=np.asarray(weight, float), minlength=len(order))
+    cols = first[order]
+    return inside[:, cols], labels[cols], w
 
 
 def apply_sequence(inside: np.ndarray, steps) -> np.ndarray:

@@ -23,7 +23,7 @@ from ..geometry import frame_from_two
 from .normalize import normalize_cluster, pca_frame
 from .supershape_fit import FitResult, Start, clip_prediction, fit_primitive, primitive_fit
 
-__all__ = ["body_indices", "without_bosses", "flat_capped", "extrusion_frame", "section_centre", "radius_profile",
+__all__ = ["body_indices", "without_bosses", "orthogonal_planes_only", "flat_capped", "extrusion_frame", "section_centre", "radius_profile",
            "harmonic_phase", "symmetry_count", "dominant_harmonic", "fit_body", "is_template_like", "BODY_STARTS"]
 
 _ALIGNED = np.cos(np.radians(10.0))  # |n . a| above: a cap normal
@@ -31,19 +31,45 @@ _ACROSS = np.sin(np.radians(10.0))  # |n . a| below: a side normal
 _MIN_HARMONIC, _MAX_HARMONIC = 3, 24
 _PRISM_SHARE = 0.8  # below this share of aligned / across normals the axis is sought as a revolution axis
 _FLAT_PROFILE = 100.0  # a prism's profile exponents (the refinement's bound)
+_SAME_DIRECTION, _PERPENDICULAR = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))  # orthogonal_planes_only
+
+
+def _is_hole(s) -> bool:
+    """A concave cylinder, cone or torus going at least half way round its axis, or a concave sphere."""
+    if s.convex or s.kind in ("plane", "free"):
+        return False
+    return s.kind == "sphere" or float(getattr(s.params, "arc_coverage", 1.0)) >= 0.5
 
 
 def body_indices(segments) -> np.ndarray:
     """Point indices of every segment but the holes: concave cylinders, cones and tori that go at least half
     way round their axis (bores, holes, countersinks, grooves) and concave spheres. A concave arc that does not
     (a tooth root, a star's valley, a fillet) is part of the outline; planes and free pieces always count."""
-    def hole(s) -> bool:
-        if s.convex or s.kind in ("plane", "free"):
-            return False
-        return s.kind == "sphere" or float(getattr(s.params, "arc_coverage", 1.0)) >= 0.5
-
-    keep = [np.asarray(s.indices) for s in segments if not hole(s)]
+    keep = [np.asarray(s.indices) for s in segments if not _is_hole(s)]
     return np.unique(np.concatenate(keep)) if keep else np.zeros(0, dtype=np.int64)
+
+
+def orthogonal_planes_only(segments, indices) -> bool:
+    """True when the outline ``indices`` (from :func:`body_indices` or :func:`without_bosses`) is made of plane
+    segments only, whose normals take at most three mutually perpendicular directions (within 5 degrees): a box
+    or a union of boxes, whose one-supershape body would be a box (not offered, :func:`is_template_like`) or
+    a poor stand-in for the boxes. The body fit is then skipped. A segment belongs to the outline when most of
+    its points are in ``indices``; a free piece, an arc or a slanted face keeps the body hypothesis."""
+    members = np.zeros(max((int(np.max(s.indices)) + 1 for s in segments if len(s.indices)), default=0), bool)
+    idx = np.asarray(indices, dtype=np.int64)
+    members[idx[idx < len(members)]] = True
+    directions: list[np.ndarray] = []
+    for s in segments:
+        if len(s.indices) == 0 or np.mean(members[np.asarray(s.indices)]) < 0.5:
+            continue
+        if s.kind != "plane":
+            return False
+        n = np.asarray(s.params.normal, float)
+        if not any(abs(float(n @ d)) > _SAME_DIRECTION for d in directions):
+            directions.append(n)
+    if not directions or len(directions) > 3:
+        return False
+    return all(abs(float(a @ b)) < _PERPENDICULAR for i, a in enumerate(directions) for b in directions[i + 1:])
 
 
 def without_bosses(points, segments, indices) -> np.ndarray | None:

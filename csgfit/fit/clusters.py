@@ -1,7 +1,8 @@
 """Fit one posed supershape to each free cluster of a segmentation (the fit stage's loop).
 
 Which clusters: the part's outward surfaces together as one free-form *body* (:mod:`csgfit.fit.body`) when
-the segmentation cut it into ``body_min_segments`` or more segments, and "free" segments holding at least ``min_free_frac`` of the points (and 30), the
+the segmentation cut it into ``body_min_segments`` or more segments and its outline is not only planes facing three
+perpendicular directions (a box or a union of boxes: :func:`csgfit.fit.body.orthogonal_planes_only`), and "free" segments holding at least ``min_free_frac`` of the points (and 30), the
 ``max_free`` largest; plane / cylinder / sphere / cone / torus segments need no fit (the assembly builds them
 exactly).
 """
@@ -13,7 +14,7 @@ import numpy as np
 
 from pipelines.schema import defaults
 
-from .body import body_indices, fit_body, flat_capped, is_template_like, without_bosses
+from .body import body_indices, fit_body, flat_capped, is_template_like, orthogonal_planes_only, without_bosses
 from .supershape_fit import FitResult, fit_primitive, load_regressor
 
 __all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
@@ -90,7 +91,7 @@ def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitCo
         idx = body_indices(segments)
         # the outline, and (when it has bosses) the outline without them: the assembly keeps what pays
         for points_of, sub in (("outline", idx), ("outline without bosses", without_bosses(P, segments, idx))):
-            if sub is None or len(sub) == 0:
+            if sub is None or len(sub) == 0 or orthogonal_planes_only(segments, sub):
                 continue
             res, info = fit_body(P[sub], Nn[sub], body_regressor=body_regressor,
                                  starts=config.body_starts, seed=seed, noise=noise_sigma,

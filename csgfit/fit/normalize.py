@@ -157,12 +157,20 @@ def farthest_point_indices(points: np.ndarray, n: int, start: int = 0) -> np.nda
 
     Shapes: points (N, 3) -> (n,) int64
     """
-    p = np.asarray(points, dtype=np.float64)
+    planes = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3).T)  # (3, N)
     idx = np.empty(n, dtype=np.int64)
-    idx[0] = start
-    d = np.sum((p - p[start]) ** 2, axis=1)
-    for k in range(1, n):
-        i = int(np.argmax(d))
+    d = np.full(planes.shape[1], np.inf)
+    d2, tmp = np.empty_like(d), np.empty_like(d)
+    i = int(start)
+    for k in range(n):
         idx[k] = i
-        np.minimum(d, np.sum((p - p[i]) ** 2, axis=1), out=d)
+        # x^2 + y^2 + z^2 in that order on contiguous coordinate planes (a row sum over (N, 3) was ~3x slower)
+        np.subtract(planes[0], planes[0, i], out=d2)
+        np.square(d2, out=d2)
+        for c in (1, 2):
+            np.subtract(planes[c], planes[c, i], out=tmp)
+            np.square(tmp, out=tmp)
+            d2 += tmp
+        np.minimum(d, d2, out=d)
+        i = int(np.argmax(d))
     return idx

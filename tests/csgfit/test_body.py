@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from csgfit import fit_primitives
-from csgfit.fit.body import (body_indices, extrusion_frame, fit_body, section_centre, symmetry_count,
-                             without_bosses)
+from csgfit.fit.body import (body_indices, extrusion_frame, fit_body, orthogonal_planes_only, section_centre,
+                             symmetry_count, without_bosses)
 from csgfit.freeform_parts import polygon_params
 from csgfit.geometry import sample_surface
 from csgfit.primitives import Primitive
@@ -96,6 +96,34 @@ def test_without_bosses_drops_the_boss_and_its_cap():
     d = pts[dropped[0].indices] - boss.point_on_axis
     assert np.all(np.linalg.norm(d - np.outer(d @ boss.axis, boss.axis), axis=1) <= 1.02 * boss.radius)
     assert without_bosses(pts, [s for s in segs if not (s.kind == "cylinder" and s.convex)], idx) is None
+
+
+def test_orthogonal_planes_only_skips_boxes_not_prisms_or_arcs():
+    from csgfit.segmentation import Segment
+    from csgfit.segmentation.shapes import PlaneFit
+
+    def plane(normal, i):
+        n = np.asarray(normal, float) / np.linalg.norm(normal)
+        return Segment("plane", np.arange(10 * i, 10 * i + 10), PlaneFit(n, 0.0), 0.0, True)
+
+    R = POSE  # any pose
+    box = [plane(s * R[:, k], 2 * k + (s > 0)) for k in range(3) for s in (-1, 1)]
+    everything = np.arange(60)
+    assert orthogonal_planes_only(box, everything)
+    tilted = [plane(R @ [np.cos(a), np.sin(a), 0.0], i) for i, a in enumerate(np.radians([0, 60, 120, 180]))]
+    assert not orthogonal_planes_only(tilted, np.arange(40))  # a hex prism's sides: 60 degrees apart
+    assert orthogonal_planes_only(box + [plane(R @ [0.998, 0.0628, 0.0], 6)], np.arange(70))  # 3.6 degrees off
+    assert not orthogonal_planes_only(box + [plane(R @ [0.97, 0.24, 0.0], 6)], np.arange(70))  # 14 degrees off
+    arc = Segment("free", np.arange(60, 70), None, 0.0, True)
+    assert not orthogonal_planes_only(box + [arc], np.arange(70))
+    assert orthogonal_planes_only(box + [arc], everything)  # the free piece is not in this outline
+    # segmented scans: a block with a pocket skips the body; the hex nut keeps it
+    from csgfit.segmentation import segment
+
+    for kind, seed, expected in (("block_pocket", 2004, True), ("polygon_prism", 2010, False)):
+        pts, nrm = scan_scene(make_scene(kind, seed, random_pose=True), n_points=12000, seed=1)
+        segs = segment(pts, nrm, seed=0).segments
+        assert orthogonal_planes_only(segs, body_indices(segs)) is expected, kind
 
 
 def test_hex_nut_is_one_prism_minus_a_bore():
