@@ -8,7 +8,7 @@ from csgfit.assemble.build import BuildConfig, build_tree, chamfer_to_scan, hull
 from csgfit.assemble.candidates import dominant_frames, generate_candidates, inside_matrix, surfaces_from_segments
 from csgfit.csg.evaluate import mesh_of
 from csgfit.assemble.labels import base_epsilon, labelled_samples
-from csgfit.assemble.search import apply_sequence, box_components, overlap_components, search
+from csgfit.assemble.search import _search_component, apply_sequence, box_components, merge_samples, overlap_components, search
 from csgfit.scenes import make_scene, scan_scene
 from csgfit.segmentation import segment
 
@@ -96,6 +96,27 @@ def test_a_group_of_alternatives_gives_at_most_one_to_the_tree():
                      groups=np.array([0, 0, -1]))
     used = {k for _, k in grouped.steps}
     assert not {0, 1} <= used and used == {0, 2} and grouped.error == 0
+
+
+def test_merged_samples_give_the_same_search():
+    """Samples with the same candidate bits and label merge into one of their summed weight; the search on the
+    merged problem takes the same steps with the same error (integer weights: exact sums)."""
+    rng = np.random.default_rng(3)
+    K, regions = 12, 40
+    region_bits = rng.random((K, regions)) < 0.3
+    which = rng.integers(0, regions, 5000)  # 5,000 samples in 40 regions of equal candidate bits
+    inside = region_bits[:, which]
+    labels = rng.random(regions)[which] < 0.5
+    labels[rng.random(5000) < 0.02] ^= True  # a few samples disagree with their region
+    weight = rng.integers(1, 3, 5000).astype(float)
+    sub, sub_labels, sub_weight = merge_samples(inside, labels, weight)
+    assert sub.shape[1] <= 2 * regions and sub_weight.sum() == weight.sum()
+    assert np.unique(np.vstack([sub, sub_labels[None]]), axis=1).shape[1] == sub.shape[1]  # no duplicates left
+    roles = np.where(rng.random(K) < 0.7, 1, -1)
+    merged = _search_component(sub, sub_labels, sub_weight, roles, 3.0, 3, 24, True)
+    whole = _search_component(inside, labels, weight, roles, 3.0, 3, 24, True)
+    assert merged == whole and merged[0]
+    assert search(inside, labels, weight, roles, penalty=3.0).steps == tuple(whole[0])
 
 
 def test_components_split_disjoint_candidates():
