@@ -4,7 +4,8 @@
                                    [--speed-only] [--name NAME]
 
 Throughput: clouds/s of Regressor.predict on 1,024 clouds (batch 256), network alone and with refinement,
-beside the forward pass alone (no FPS re-sampling, no decoding) measured in the same run.
+beside, in the same run, the unchunked path and the same predictor on the set-abstraction index ops before
+commit 3c12dfa (FPS as a torch loop, ball query on exact distances, no blocks of centres).
 Robustness: clean, Gaussian noise sigma 0.5 / 1 / 2 % of the diagonal, 5 % outliers, 30 % missing (partial,
 cut by a random plane), non-uniform density. Test seeds (1000 + k) are disjoint from the training seed (0).
 Writes benchmarks/results/regressor.json and regressor.md (``regressor_<weights>`` for other weights;
@@ -85,13 +86,39 @@ def main() -> None:
         best = min(_seconds(fn) for _ in range(repeats))
         return n_clouds / best
 
-    # the two paths alternate, 7 pairs: the machine's speed drifts; medians and the median pair ratio reported
-    pairs = []
+    # the set-abstraction index ops before commit 3c12dfa (FPS as a torch loop, ball query on exact pairwise
+    # distances, no blocks of centres), swapped in for a third path in the same run
+    import regpn.models.layers as layers
+    from regpn.ops.grouping import square_distance
+    from regpn.ops.sampling import _fps
+
+    def ball_query_exact(radius, nsample, xyz, new_xyz):
+        with thread_limit(1, blas=False, openmp=False), torch.no_grad():
+            N = xyz.shape[1]
+            count = (square_distance(new_xyz, xyz) < radius * radius).to(torch.int32).cumsum(-1, dtype=torch.int32)
+            wanted = torch.arange(1, nsample + 1, dtype=torch.int32).expand(*count.shape[:2], nsample)
+            idx = torch.searchsorted(count, wanted.contiguous())
+            return torch.where(idx == N, idx[..., :1], idx)
+
+    def previous_ops():
+        saved = layers.farthest_point_sample, layers.ball_query, layers.BLOCK_ROWS
+        layers.farthest_point_sample = lambda xyz, n: _fps(xyz, n, None)
+        layers.ball_query, layers.BLOCK_ROWS = ball_query_exact, 1 << 40
+        try:
+            reg.predict(big)
+        finally:
+            layers.farthest_point_sample, layers.ball_query, layers.BLOCK_ROWS = saved
+
+    # the paths alternate, 7 rounds: the machine's speed drifts; medians and the median ratios reported
+    pairs, prev_runs = [], []
     for _ in range(7):
         pairs.append((timed(old_path, 1024, 1), timed(lambda: reg.predict(big), 1024, 1)))
+        prev_runs.append(timed(previous_ops, 1024, 1))
     old_rate = float(np.median([o for o, _ in pairs]))
     net_rate = float(np.median([n for _, n in pairs]))
     pair_ratio = float(np.median([n / o for o, n in pairs]))
+    prev_rate = float(np.median(prev_runs))
+    prev_ratio = float(np.median([n / p for (_, n), p in zip(pairs, prev_runs)]))
     # what limits it: the index ops (FPS + ball query, no learning) of one 32-cloud chunk vs its whole forward
     from regpn.ops import ball_query, farthest_point_sample, index_points
     enc = reg.model.encoder
@@ -110,12 +137,15 @@ def main() -> None:
     ref_rate = timed(lambda: reg.predict(big[:256], refine=True), 256, 1)
     speed = {"network_clouds_per_s": net_rate, "unchunked_path_clouds_per_s": old_rate,
              "network_clouds_per_s_runs": [n for _, n in pairs], "unchunked_path_runs": [o for o, _ in pairs],
-             "speedup_vs_unchunked_path": pair_ratio, "refined_clouds_per_s": ref_rate,
+             "speedup_vs_unchunked_path": pair_ratio, "previous_index_ops_clouds_per_s": prev_rate,
+             "previous_index_ops_runs": prev_runs, "speedup_vs_previous_index_ops": prev_ratio,
+             "refined_clouds_per_s": ref_rate,
              "chunk": reg.chunk, "threads": args.threads,
              "one_chunk_forward_s": chunk_fwd, "one_chunk_index_ops_s": chunk_idx,
              "index_ops_share": chunk_idx / chunk_fwd}
     print(f"throughput: network {net_rate:.0f} clouds/s (unchunked path {old_rate:.0f}, "
-          f"x{pair_ratio:.2f}; range {min(n for _, n in pairs):.0f}-{max(n for _, n in pairs):.0f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
+          f"x{pair_ratio:.2f}; previous index ops {prev_rate:.0f}, x{prev_ratio:.2f}; "
+          f"range {min(n for _, n in pairs):.0f}-{max(n for _, n in pairs):.0f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
           f"{100 * chunk_idx / chunk_fwd:.0f} % of a chunk's forward pass")
 
     suffix = "" if args.weights == "default" else f"_{args.weights}"
@@ -140,7 +170,8 @@ def main() -> None:
     table = format_table(rows)
     md = (f"# Shipped regressor ({args.weights}): robustness, {args.n} objects per condition\n\n"
           f"Throughput ({args.threads} threads, chunks of {reg.chunk}): network {net_rate:.0f} clouds/s "
-          f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run), "
+          f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run; "
+          f"the index ops before 3c12dfa: {prev_rate:.0f}, x{prev_ratio:.2f}), "
           f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
           f"of a chunk's forward pass."
           + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
