@@ -108,8 +108,11 @@ def test_shipped_weights_are_plain_data_with_their_metadata(name):
     ck = torch.load(WEIGHTS_DIR / f"{name}.pt", map_location="cpu", weights_only=True)
     meta = json.loads((WEIGHTS_DIR / f"{name}.json").read_text())
     assert ck["meta"] == meta  # one record, in both places
-    assert meta["version"] == "1.0.0" and meta["date"] == "2026-12-15" and meta["recipe"] == name
-    assert meta["commit"] == {"default": "594af66", "industrial": "8331d2b"}[name]
+    from regpn.recipes import get_recipe
+
+    assert meta["version"] == get_recipe(name)["version"] and meta["recipe"] == name
+    assert (meta["date"], meta["commit"]) == {"default": ("2026-12-16", "c058d4a"),
+                                              "industrial": ("2026-12-15", "8331d2b")}[name]
     assert all(v.dtype == torch.float16 for v in ck["state_dict"].values() if v.is_floating_point())
     assert Regressor.from_checkpoint(WEIGHTS_DIR / f"{name}.pt").meta == meta
 
