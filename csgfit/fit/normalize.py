@@ -157,20 +157,8 @@ def farthest_point_indices(points: np.ndarray, n: int, start: int = 0) -> np.nda
 
     Shapes: points (N, 3) -> (n,) int64
     """
-    planes = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3).T)  # (3, N)
-    idx = np.empty(n, dtype=np.int64)
-    d = np.full(planes.shape[1], np.inf)
-    d2, tmp = np.empty_like(d), np.empty_like(d)
-    i = int(start)
-    for k in range(n):
-        idx[k] = i
-        # x^2 + y^2 + z^2 in that order on contiguous coordinate planes (a row sum over (N, 3) was ~3x slower)
-        np.subtract(planes[0], planes[0, i], out=d2)
-        np.square(d2, out=d2)
-        for c in (1, 2):
-            np.subtract(planes[c], planes[c, i], out=tmp)
-            np.square(tmp, out=tmp)
-            d2 += tmp
-        np.minimum(d, d2, out=d)
-        i = int(np.argmax(d))
-    return idx
+    import torch
+    from regpn.ops import farthest_point_sample  # the same loop, batched (one cloud here)
+
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(1, -1, 3))
+    return farthest_point_sample(torch.from_numpy(p), int(n), start=int(start))[0].numpy()
