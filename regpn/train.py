@@ -127,6 +127,12 @@ def _dist_info() -> tuple[int, int]:
     return 0, 1
 
 
+def _max_over_ranks(value: float) -> float:
+    t = torch.tensor([value], dtype=torch.float64)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+    return float(t)
+
+
 def train(cfg: TrainConfig, *, show_progress: bool = True) -> dict:
     """Train one model with ``cfg.threads`` threads; returns the final summary (also ``OUT/summary.json``).
 
@@ -233,6 +239,10 @@ def _train(cfg: TrainConfig, show_progress: bool, distributed: bool) -> dict:
                 run_loss, run_n = partial_epoch["run_loss"], partial_epoch["run_n"]
                 partial_epoch = None
             t_epoch = time.perf_counter()
+            # the ranks share the permutation (each takes its shard of the global batch) but not the
+            # augmentation draws; one process keeps drawing both from ``gen`` (its earlier runs' streams)
+            aug_gen = gen if world == 1 else torch.Generator().manual_seed(
+                (cfg.seed * 100003 + epoch) * 1009 + rank)
             for b in range(first_batch, steps_per_epoch):
                 if interrupt.requested:  # finish the step in flight, save everything, then stop
                     if rank == 0:
@@ -244,9 +254,9 @@ def _train(cfg: TrainConfig, show_progress: bool, distributed: bool) -> dict:
                 idx = perm[b * cfg.batch:(b + 1) * cfg.batch]
                 idx = idx[rank::world]  # this rank's shard of the global batch
                 if augment is not None:  # corrupted input; the geometric loss sees the clean subset
-                    x, x_geo = augment_batch(train_data["pool"][idx], cfg.points, augment, gen)
+                    x, x_geo = augment_batch(train_data["pool"][idx], cfg.points, augment, aug_gen)
                 else:
-                    x = x_geo = batch_points(train_data, idx, cfg.points, gen)
+                    x = x_geo = batch_points(train_data, idx, cfg.points, aug_gen)
                 y = train_data["params"][idx]
                 for g in opt.param_groups:
                     g["lr"] = lr_at(step)
@@ -257,6 +267,8 @@ def _train(cfg: TrainConfig, show_progress: bool, distributed: bool) -> dict:
                 opt.step()
                 step += 1
                 train_seconds += time.perf_counter() - t0
+                if world > 1:  # one clock for all ranks: the same learning rate and the same last step
+                    train_seconds = _max_over_ranks(train_seconds)
                 run_loss += float(loss.detach()) * len(idx); run_n += len(idx)
                 prog.update(task, completed=step,
                             info=f"ep {epoch + 1}/{cfg.epochs} loss {run_loss / max(run_n, 1):.4f}")

@@ -1,7 +1,8 @@
 """DistributedDataParallel training: 2 gloo processes (`torchrun -m regpn train`) for a few steps; both ranks
-end equal."""
+end equal, also when a time budget (one clock for all ranks) ends the run mid-epoch."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -27,7 +28,8 @@ def test_torchrun_two_ranks_weights_equal(tmp_path):
     dump.mkdir()
     env = {**os.environ, "REGPN_DUMP_RANK_WEIGHTS": str(dump), "OMP_NUM_THREADS": "1"}
     cmd = [str(torchrun), "--standalone", "--nproc-per-node", "2", "-m", "regpn", "train",
-           "--model", "regpn_plus", "--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "1",
+           "--model", "regpn_plus", "--data", str(data), "--out", str(tmp_path / "run"), "--epochs", "200",
+           "--time-budget", "1.5",
            "--batch", "8", "--threads", "1", "--model-kwargs",
            '{"width": 0.25, "npoint1": 16, "npoint2": 8, "nsample": 8}']
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=280)
@@ -46,3 +48,5 @@ def test_torchrun_two_ranks_weights_equal(tmp_path):
     moved = [k for k, v in init.state_dict().items() if v.is_floating_point() and not torch.equal(v, w0[k])]
     assert len(moved) > 10                                       # and training actually changed them
     assert (tmp_path / "run" / "last.pt").is_file()              # rank 0 wrote the checkpoint
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert 0 < summary["steps"] < 200 * 5                        # the budget, not the epochs, ended it
