@@ -131,7 +131,7 @@ def unguarded(points, gt, pipeline: str, *, score_iou: bool) -> dict:
     from csgfit.stages import ScanInput, build_chain
 
     out = build_chain(load_pipeline(pipeline)).run(ScanInput(np.asarray(points, np.float64), None), seed=0).output
-    check = check_fit(out.segmentation.points, out.build.mesh, seed=0)
+    check = check_fit(out.segmentation.points, out.build.mesh, seed=0, normals=out.segmentation.normals)
     m = evaluate_row(gt, out.build.mesh, score_iou=score_iou, points=None)
     return {"cd": m["cd"], "fscore": m["fscore"], "iou": m["iou"], "n_prims": int(out.build.tree.n_primitives),
             "reach": check.reach, "fit_cd": check.fit_cd, "hull_cd": check.hull_cd,

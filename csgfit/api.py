@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from typing import Any, Callable
 
 import numpy as np
@@ -16,7 +17,7 @@ from regpn.threads import thread_limit
 
 from .exceptions import ConfigError, ParameterError
 
-__all__ = ["fit_primitives", "CSGFit"]
+__all__ = ["fit_primitives", "CSGFit", "local_origin"]
 
 
 class CSGFit:
@@ -36,11 +37,16 @@ class CSGFit:
     pipeline : pipelines.PipelineConfig
     seed : int
     input : csgfit.csg.serialize.InputSummary
+    origin : ndarray (3,)
+        The pipeline's origin in the input's coordinates (:func:`local_origin`; zeros unless the scan lies far
+        from the origin). ``tree`` and :meth:`to_mesh` are in the input's coordinates; ``details`` (the stages'
+        outputs, e.g. ``details.segmentation.points``) are in the pipeline's, i.e. minus ``origin``.
     """
 
     def __init__(self, tree, *, metrics: dict, timings: dict, pipeline, seed: int, input, mesh=None,
-                 details: Any = None) -> None:
+                 details: Any = None, origin=None) -> None:
         self.tree = tree
+        self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         self.metrics = dict(metrics)
         self.timings = dict(timings)
         self.pipeline = pipeline
@@ -164,8 +170,10 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     c = read_cloud(cloud)
     points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
     chain = build_chain(cfg)
+    origin = local_origin(points)
     with thread_limit(threads):
-        result = chain.run(ScanInput(points, normals), seed=int(seed), progress=progress)
+        result = chain.run(ScanInput(points - origin if origin.any() else points, normals), seed=int(seed),
+                           progress=progress)
         out, check, retried = _guarded(chain, result.output, int(seed))
     build = out.build
     metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
@@ -173,8 +181,27 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     timings = dict(result.timings)
     timings["total"] = time.perf_counter() - t0
     file = c.source if isinstance(cloud, (str, os.PathLike)) else None
-    return CSGFit(build.tree, metrics=metrics, timings=timings, pipeline=cfg, seed=int(seed),
-                  input=InputSummary.from_points(points, file), mesh=build.mesh, details=out)
+    tree, mesh = build.tree, build.mesh
+    if origin.any():  # back to the input's coordinates (the mesh in float64, moved after the booleans)
+        tree = tree.map_primitives(lambda p: replace(p, translation=p.translation + origin))
+        mesh = None if mesh is None else mesh.copy().apply_translation(origin)
+    return CSGFit(tree, metrics=metrics, timings=timings, pipeline=cfg, seed=int(seed),
+                  input=InputSummary.from_points(points, file), mesh=mesh, details=out, origin=origin)
+
+
+def local_origin(points) -> np.ndarray:
+    """Where the pipeline puts its origin: the bounding-box centre rounded to a multiple of 10^k >= 10 x the
+    diagonal, so a part near the origin (within about 5 diagonals) keeps its coordinates (0, 0, 0 is returned)
+    and one far from it (a scan in a cell's or a site's frame, coordinates of 1e6 mm on a 100 mm part) is fitted
+    in small coordinates, where float32 stages (ray casting, the scan's KD samples) keep their precision.
+
+    Shapes: points (N, 3) -> (3,)
+    """
+    P = np.asarray(points, dtype=np.float64)
+    lo, hi = P.min(0), P.max(0)
+    diag = float(np.linalg.norm(hi - lo))
+    q = 10.0 ** np.ceil(np.log10(max(10.0 * diag, 1e-300)))
+    return np.round(0.5 * (lo + hi) / q) * q + 0.0  # + 0.0: no negative zeros
 
 
 def load_pipeline(pipeline: Any, overrides: dict | None = None):
@@ -206,7 +233,9 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "cd": m.get("cd_scan"), "coverage": coverage, "n_prims": int(build.tree.n_primitives), "valid": valid,
         "fallback": fallback, "label_error": m.get("label_error"), "n_candidates": m.get("n_candidates"),
         "scan_to_fit": None if check is None else check.scan_to_fit,
+        "cd_seen": None if check is None else check.fit_cd,
         "cd_hull": None if check is None else check.hull_cd,
+        "seen": None if check is None else check.seen,
         "reach": None if check is None else check.reach,
         "retried": retried, "verdict": verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
@@ -243,8 +272,8 @@ def _guarded(chain, out, seed: int):
     from .exceptions import FitWarning
     from .stages import Fitted
 
-    P = out.segmentation.points
-    check = check_fit(P, out.build.mesh, seed=seed)
+    P, N = out.segmentation.points, out.segmentation.normals
+    check = check_fit(P, out.build.mesh, seed=seed, normals=N)
     if out.build.metrics.get("fallback"):
         warnings.warn(f"no valid CSG tree could be built; returned the fallback ({out.build.metrics['fallback']})",
                       FitWarning, stacklevel=3)
@@ -253,7 +282,7 @@ def _guarded(chain, out, seed: int):
         """The assembly again with only these fits, and its check; (None, None) when it fell back or is wild."""
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, tuple(fits)), settings, seed=seed, output=chain.output)
-        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd)
+        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd, normals=N)
         return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
 
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
@@ -280,4 +309,4 @@ def _guarded(chain, out, seed: int):
            f"reached {check.reach:.2f} of the diagonal past the scan")
     warnings.warn(f"the fitted tree {why}; returned the convex hull instead", FitWarning, stacklevel=3)
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
-    return replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd), bool(out.fits)
+    return replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N), bool(out.fits)

@@ -320,6 +320,12 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(130)
+    if console and _is_the_program():
+        # every output is written and renamed into place: skip the interpreter's teardown of torch, open3d
+        # and the other extension modules (about 0.5 s of every run, measured on 2 cores)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 
@@ -405,7 +411,7 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
     if png is not None:
         from .render import render_fit
 
-        pts = fit.details.segmentation.points
+        pts = fit.details.segmentation.points + fit.origin  # the stages work in the pipeline's frame
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
     if report is not None:
         notes = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
@@ -482,7 +488,7 @@ def _summary(fit, seconds, verbose):
         table.add_column(col, justify="right")
     cov = m.get("coverage")
     verdict = m.get("verdict") or ("fallback" if m.get("fallback") else "poor")
-    colour = {"good": "green", "poor": "yellow", "fallback": "red"}.get(verdict, "yellow")
+    colour = {"good": "green", "partial": "cyan", "poor": "yellow", "fallback": "red"}.get(verdict, "yellow")
     table.add_row(str(m.get("n_prims")), _num(m.get("cd")), "-" if cov is None else f"{cov:.3f}",
                   f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)

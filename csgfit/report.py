@@ -43,10 +43,12 @@ _METRIC_NOTES = {
     "label_error": "weighted fraction of inside/outside samples the tree gets wrong",
     "n_candidates": "candidate primitives the assembly chose from",
     "scan_to_fit": "mean scan-to-surface distance / scan diagonal",
-    "cd_hull": "the convex hull's symmetric scan distance / scan diagonal",
+    "cd_seen": "cd over the surface that faces a direction the scan saw (what the guard compares)",
+    "cd_hull": "the convex hull's cd_seen",
+    "seen": "share of the fitted surface facing a direction the scan saw",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",
     "retried": "the first assembly was rejected and the tree assembled again",
-    "verdict": "good, poor or fallback",
+    "verdict": "good, partial, poor or fallback",
     "snaps": "design-intent snaps kept",
     "design_intent": "every design-intent snap with its cost (- when snapping is off)",
 }
@@ -57,7 +59,7 @@ vertical-align:top;overflow-wrap:anywhere}th{background:#f2f2f2}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 .verdict{font-size:1.3em;padding:.6em 1em;border-radius:.3em;margin:1em 0}
 .good{background:#dff3df;border:2px solid #2ca02c}.poor{background:#fff4d6;border:2px solid #e0a800}
-.fallback{background:#fde0e0;border:2px solid #d62728}.why{font-size:.75em;display:block;margin-top:.3em}
+.fallback{background:#fde0e0;border:2px solid #d62728}.partial{background:#def0fb;border:2px solid #1f77b4}.why{font-size:.75em;display:block;margin-top:.3em}
 .warnings{background:#fff4d6;border-left:.4em solid #e0a800;padding:.5em 1em .5em 2em}
 img{max-width:100%;border:1px solid #ddd}code{font-size:.95em}.op{font-weight:bold}"""
 
@@ -102,7 +104,8 @@ def report_html(fit, *, units: str | None = None, warnings: Iterable[str] = (), 
     if fit.details is not None:
         from .render import render_fit_png
 
-        png = render_fit_png(fit.details.segmentation.points, fit.to_mesh(), title=name, units=units or "")
+        pts = fit.details.segmentation.points + fit.origin  # the stages work in the pipeline's frame
+        png = render_fit_png(pts, fit.to_mesh(), title=name, units=units or "")
         parts.append(f"<p>Top: the fitted solid, shaded. Bottom: the scan coloured by its signed distance to the "
                      f"fit (red outside, blue inside).</p>\n<img alt=\"fitted solid and scan deviation\" "
                      f"src=\"data:image/png;base64,{base64.b64encode(png).decode('ascii')}\">")
@@ -177,13 +180,16 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     limits = f"coverage {cov_s} (good from {GOOD_COVERAGE}), mean scan-to-fit distance {dist_s} of the diagonal " \
              f"(good up to {100 * GOOD_SCAN_DISTANCE:g} %)"
     why = f"the result is a stand-in ({fallback}), not a fitted tree; {limits}" if verdict == "fallback" else limits
+    if verdict == "partial":
+        why = (f"only {metrics.get('seen', 0.0):.0%} of the fitted surface faces a direction the scan saw: the rest "
+               f"was closed without data (check which side is solid); {limits}")
     notes = list(warnings)
     if metrics.get("retried") and not fallback:
         notes.append("the first assembly was rejected; this tree was assembled again without the free clusters' "
                      "supershapes")
     if metrics.get("valid") is False:
         notes.append("the result is not a valid solid (non-empty, watertight, manifold)")
-    cls = verdict if verdict in ("good", "poor", "fallback") else "poor"
+    cls = verdict if verdict in ("good", "partial", "poor", "fallback") else "poor"
     out = (f"<div class=\"verdict {cls}\"><strong>verdict: {_e(verdict)}</strong>"
            f"<span class=\"why\">{_e(why)}</span></div>")
     if notes:

@@ -26,7 +26,7 @@ __all__ = [
     "check_choice",
     "MAX_ABS_COORDINATE",
     "DEGENERATE_RATIO",
-    "MIN_FLOAT32_STEPS",
+    "MIN_COORDINATE_STEPS",
 ]
 
 #: Coordinates beyond this magnitude are refused (rescale the cloud to mm or m first).
@@ -34,9 +34,11 @@ MAX_ABS_COORDINATE = 1e9
 #: A cloud is flat (or a line) when its smallest (second) singular value is below this fraction of
 #: the largest one. Only exact degeneracy up to round-off trips it: a 100 x 100 x 1 plate is ~1e-2.
 DEGENERATE_RATIO = 1e-6
-#: The object's extent must span at least this many float32 steps at its distance from the origin,
-#: so that stages working in float32 (the network, rendering) still see its shape.
-MIN_FLOAT32_STEPS = 1000
+#: The object's extent must span at least this many float64 steps at its distance from the origin, so that its
+#: shape survived in the coordinates given. (Stages that work in float32, the network and ray casting, see the
+#: cloud about :func:`csgfit.api.local_origin`, within a few diagonals of the origin: a part far from the origin
+#: keeps its float32 precision there.)
+MIN_COORDINATE_STEPS = 1000
 
 
 def check_cloud(
@@ -49,7 +51,7 @@ def check_cloud(
     """Check that a point cloud can be processed and return it as float64 arrays.
 
     Checks, in order: shape and dtype, emptiness, point count, NaN/Inf, coordinate magnitude,
-    all points identical, float32 precision of the extent at the cloud's offset, collinear,
+    all points identical, float64 precision of the extent at the cloud's offset, collinear,
     coplanar; then the normals' shape and values.
 
     Parameters
@@ -91,7 +93,7 @@ def check_cloud(
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     if np.all(lo == hi):
         raise InvalidCloudError(f"all {n} points of {name} are identical ({_vec(lo)}); expected a 3D shape")
-    _check_float32_precision(pts, lo, hi, name)
+    _check_precision(pts, lo, hi, name)
     _check_not_flat(pts, name)
     if normals is None:
         return pts, None
@@ -198,14 +200,15 @@ def _check_magnitude(pts: np.ndarray, name: str) -> None:
         )
 
 
-def _check_float32_precision(pts: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str) -> None:
+def _check_precision(pts: np.ndarray, lo: np.ndarray, hi: np.ndarray, name: str) -> None:
     offset = float(np.abs(pts).max())
     extent = float((hi - lo).max())
-    step = float(np.spacing(np.float32(offset)))
-    if extent < MIN_FLOAT32_STEPS * step:
+    step = float(np.spacing(offset))
+    if extent < MIN_COORDINATE_STEPS * step:
         raise InvalidCloudError(
-            f"{name} spans only {extent:.3g} at {offset:.3g} from the origin, {extent / step:.2g} float32 steps; "
-            f"expected at least {MIN_FLOAT32_STEPS} (subtract the centroid first: points - points.mean(axis=0))"
+            f"{name} spans only {extent:.3g} at {offset:.3g} from the origin, {extent / step:.2g} float64 steps; "
+            f"expected at least {MIN_COORDINATE_STEPS} (its coordinates cannot hold its shape: export it in a frame "
+            f"nearer the part, or in smaller units)"
         )
 
 

@@ -188,19 +188,82 @@ def tree_from_steps(steps, cands, points=None, diag: float | None = None, grow: 
     return tree
 
 
-def chamfer_to_scan(mesh, points, n: int = 20000, seed: int = 0) -> float:
+#: A surface sample counts in the surface -> scan half of :func:`chamfer_to_scan` given ``seen`` normals when its
+#: outward normal is within this angle of some scan point's normal: a side that faces away from every observed
+#: direction (the back of a part seen in one view, the underside of one seen from above) could not have been
+#: scanned, and closing it is no error.
+SEEN_ANGLE_DEG = 30.0
+#: Scan normals kept for that test (every k-th point): plenty for the sphere of directions.
+SEEN_NORMALS_MAX = 4096
+#: ... and the share of them a direction needs within that angle to count as seen.
+SEEN_MIN_SHARE = 0.005
+#: Direction cells of the test (Fibonacci sphere; about 4.5 degrees apart).
+SEEN_DIRECTIONS = 2000
+
+
+def chamfer_to_scan(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> float:
     """Symmetric mean distance between the scan and a mesh (scan units): scan -> mesh surface (exact,
     open3d raycasting) and area-uniform mesh samples -> nearest scan point, averaged.
 
-    ``mesh``: a trimesh.Trimesh or a (vertices (V, 3), faces (F, 3)) pair. Shapes: points (N, 3) -> float
+    ``mesh``: a trimesh.Trimesh or a (vertices (V, 3), faces (F, 3)) pair. ``seen``: the scan's outward unit
+    normals (N, 3) or None; given, the second half only averages the samples that face a direction the scan
+    saw (:data:`SEEN_ANGLE_DEG`; all of them if none does). Shapes: points (N, 3) -> float
+    """
+    to_scan, to_surface, _ = scan_distances(mesh, points, n, seed, seen)
+    return 0.5 * (to_scan + to_surface)
+
+
+def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tuple[float, float, float]:
+    """The two halves of :func:`chamfer_to_scan` and the share of the surface facing a seen direction:
+    (mean scan -> surface, mean surface samples -> scan, faced share; 1.0 without ``seen``). An empty mesh
+    gives (inf, inf, 0.0). Shapes: points (N, 3) -> (float, float, float)
     """
     V, F = (mesh.vertices, mesh.faces) if hasattr(mesh, "faces") else mesh
     if len(F) == 0:
-        return float("inf")
+        return float("inf"), float("inf"), 0.0
     P = np.asarray(points, np.float32)
     d1 = surface_distance((V, F), P)
-    d2, _ = cKDTree(P).query(sample_surface((V, F), n, seed)[0])
-    return float(0.5 * (np.mean(d1) + np.mean(d2)))
+    S, Sn, _ = sample_surface((V, F), n, seed)
+    share = 1.0
+    if seen is not None:
+        faced = facing_seen(Sn, seen)
+        share = float(faced.mean())
+        if faced.any():
+            S = S[faced]
+    d2, _ = cKDTree(P).query(S)
+    return float(np.mean(d1)), float(np.mean(d2)), share
+
+
+def facing_seen(normals, seen) -> np.ndarray:
+    """Which of ``normals`` lie within :data:`SEEN_ANGLE_DEG` of directions the scan saw: directions with at least
+    :data:`SEEN_MIN_SHARE` of the ``seen`` unit normals (at least 8) within that angle, so the scattered
+    normals of stray points or of a few mis-oriented ones do not make every direction "seen".
+
+    Shapes: normals (M, 3), seen (N, 3) -> (M,) bool
+    """
+    Q = np.asarray(seen, dtype=np.float64)
+    Q = Q[np.all(np.isfinite(Q), axis=1)]
+    Q = Q[::max(1, len(Q) // SEEN_NORMALS_MAX)]
+    Q = Q / np.maximum(np.linalg.norm(Q, axis=1, keepdims=True), 1e-12)
+    need = max(8, int(np.ceil(SEEN_MIN_SHARE * len(Q))))
+    if len(Q) < need:
+        return np.ones(len(normals), bool)
+    dirs = _sphere_directions(SEEN_DIRECTIONS)
+    tree = cKDTree(dirs)
+    count = np.bincount(tree.query(Q)[1], minlength=len(dirs))  # scan normals per direction cell
+    chord = 2.0 * np.sin(np.radians(SEEN_ANGLE_DEG) / 2.0)
+    near = tree.query_ball_point(dirs, r=chord)
+    supported = np.array([count[i].sum() >= need for i in near])
+    return supported[tree.query(np.asarray(normals, dtype=np.float64))[1]]
+
+
+def _sphere_directions(k: int) -> np.ndarray:
+    """``k`` near-uniform unit vectors (Fibonacci sphere). Shapes: -> (k, 3)"""
+    i = np.arange(k) + 0.5
+    z = 1.0 - 2.0 * i / k
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
 def hull_tree(points, max_planes: int = 32):

@@ -2,7 +2,10 @@
 
 The comparison uses the symmetric scan distance (:func:`csgfit.assemble.build.chamfer_to_scan`: the mean of
 scan -> surface and surface samples -> nearest scan point, over the scan's diagonal): missing material raises the
-first half, extra material (a primitive far past the part) the second. A tree worse than the convex hull on it
+first half, extra material (a primitive far past the part) the second. Given the scan's normals, the second half
+only counts the surface (of the fit and of the hull alike) that faces a direction the scan saw: the back of a part
+scanned in one view could not have been seen, and closing it is no error (without this a correct box seen in one
+view measured 0.089 against its hull's 0.038 and was replaced by the hull). A tree worse than the convex hull on it
 — and worse than the coverage tolerance — is rejected, and so is a solid that reaches past the scan's bounding
 box by more than :data:`MAX_REACH_FRAC` of the diagonal (a primitive fitted to stray points or to a fillet's
 arc; primitives may reach further while an intersection trims them back): the caller retries (the assembly without the free
@@ -18,7 +21,7 @@ import numpy as np
 from ..geometry import surface_distance
 
 __all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
-           "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE"]
+           "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "PARTIAL_SEEN"]
 
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
@@ -44,6 +47,8 @@ MAX_EXTRA_FRAC = 0.02
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005
+#: Below this share of the fitted surface facing a seen direction, a fit that is otherwise good is "partial".
+PARTIAL_SEEN = 0.7
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,8 @@ class FitCheck:
     hull_cd: float
     scan_to_fit: float
     reach: float
+    #: share of the fitted surface that faces a direction the scan saw (1.0 when no normals were given)
+    seen: float = 1.0
 
     @property
     def worse_than_hull(self) -> bool:
@@ -74,34 +81,42 @@ class FitCheck:
         return self.worse_than_hull or self.reach > MAX_REACH_FRAC
 
 
-def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None) -> FitCheck:
+def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, normals=None) -> FitCheck:
     """Compare a fitted mesh with the convex hull of ``points`` (see the module docstring).
 
-    ``hull_cd``: the hull's distance from an earlier check of the same points and seed (it depends on nothing
-    else), so a second fit of one scan does not build and sample the hull again. An empty or missing mesh counts
-    as infinitely far. Shapes: points (N, 3) -> FitCheck
+    ``hull_cd``: the hull's distance from an earlier check of the same points, normals and seed (it depends on
+    nothing else), so a second fit of one scan does not build and sample the hull again. ``normals``: the scan's
+    outward normals; given, the surface -> scan half of both distances skips the fitted (and hull) surface that
+    faces away from every direction the scan saw (:func:`csgfit.assemble.build.facing_seen`: the back of a part
+    scanned in one view, the underside of one seen from above), where closing the part is no error. An empty
+    or missing mesh counts as infinitely far. Shapes: points (N, 3), normals (N, 3) or None -> FitCheck
     """
     import trimesh
 
-    from .build import chamfer_to_scan
+    from .build import chamfer_to_scan, scan_distances
 
     P = np.asarray(points, dtype=np.float64)
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     if hull_cd is None:
-        hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed) / diag
+        hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed, seen=normals) / diag
     if mesh is None or len(mesh.faces) == 0:
         return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"))
     lo, hi = np.asarray(mesh.bounds)
     reach = float(np.max(np.r_[hi - P.max(0), P.min(0) - lo])) / diag
-    return FitCheck(chamfer_to_scan(mesh, P, seed=seed) / diag, hull_cd,
-                    float(np.mean(surface_distance(mesh, P))) / diag, reach)
+    to_scan, to_surface, share = scan_distances(mesh, P, seed=seed, seen=normals)
+    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, float(np.mean(surface_distance(mesh, P))) / diag,
+                    reach, share if normals is not None else 1.0)
 
 
 def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
     """"fallback" (the hull or another stand-in was returned), "good" (coverage and scan distance within
-    :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`) or "poor"."""
+    :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`), "partial" (as good, but less than :data:`PARTIAL_SEEN` of
+    the fitted surface faces a direction the scan saw: the rest, e.g. the back of a part scanned in one view, was
+    closed without data, and which side of a one-sided scan is solid is a guess) or "poor"."""
     if fallback:
         return "fallback"
     if check is None or coverage is None:
         return "poor"
-    return "good" if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE else "poor"
+    if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE:
+        return "good" if check.seen >= PARTIAL_SEEN else "partial"
+    return "poor"

@@ -189,3 +189,23 @@ def test_console_script_and_fast_import(tmp_path):
     res = subprocess.run([sys.executable, "-m", "csgfit.cli", str(tmp_path / "none.ply"), "-o",
                           str(tmp_path / "t.json")], capture_output=True, text=True, env=env)
     assert res.returncode == 2 and len(_lines(res.stderr)) == 1 and "Traceback" not in res.stderr
+
+
+def test_a_scan_far_from_the_origin_fits_as_it_does_near_it():
+    """A part 1 km from the origin (a scan in a site's frame, mm) is fitted in small coordinates and handed back
+    in the input's: the same tree, moved by the offset (at that distance float32 stages lose 0.06 mm)."""
+    from csgfit.api import local_origin
+
+    pts, _ = scan_scene(make_scene("l_bracket", 0), 3000, seed=0)
+    assert not local_origin(pts).any()  # near the origin: coordinates untouched
+    offset = np.array([1.0e6, -2.0e6, 5.0e5])
+    assert local_origin(pts + offset).tolist() == offset.tolist()
+    near = csgfit.fit_primitives(pts, seed=0, threads=1)
+    far = csgfit.fit_primitives(pts + offset, seed=0, threads=1)
+    assert far.origin.tolist() == offset.tolist() and far.metrics["verdict"] == near.metrics["verdict"] == "good"
+    assert [p.kind for p in far.primitives] == [p.kind for p in near.primitives]
+    for a, b in zip(near.primitives, far.primitives):
+        np.testing.assert_allclose(b.translation - offset, a.translation, atol=1e-6)
+        np.testing.assert_allclose(b.scale, a.scale, rtol=1e-9)
+    np.testing.assert_allclose(far.to_mesh().bounds - offset, near.to_mesh().bounds, atol=1e-6)
+    assert far.input.bbox[0][0] > 9.9e5  # the summary describes the input as given

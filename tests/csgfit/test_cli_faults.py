@@ -175,9 +175,12 @@ SIGINT_MOMENTS = {  # id -> (moment, exit code, files left in the output folder)
     # the moves are one step: once one output is moved, the others follow, then the Ctrl-C is answered
     # (before, a Ctrl-C between two moves left tree.json alone in place)
     "outputs-being-moved": ("rename:2", 130, OUTPUTS),
-    "interpreter-finishing": ("atexit", 130, OUTPUTS),
+    # once every output is in place the CLI leaves with os._exit: no interpreter teardown (atexit handlers,
+    # module finalizers) is left for a Ctrl-C to interrupt, so the moment is never reached
+    "interpreter-finishing": ("atexit", 0, OUTPUTS),
     "no-signal": ("never", 0, OUTPUTS),
 }
+NEVER_REACHED = ("never", "atexit")
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +199,7 @@ def test_sigint_at_any_moment(case, small_example, tmp_path):
     r = subprocess.run([sys.executable, str(SIGINT_AT), moment, str(report), *args], capture_output=True,
                        text=True, env=env, timeout=300)
     fired = report.read_text() if report.exists() else ""
-    assert fired == ("" if moment == "never" else moment), (case, r.returncode, r.stderr[-800:])
+    assert fired == ("" if moment in NEVER_REACHED else moment), (case, r.returncode, r.stderr[-800:])
     assert r.returncode == code, (case, r.stderr[-800:])
     for bad in ("Traceback", "\u256d", "Exception ignored", "Aborted!"):  # \u256d: a rich traceback box
         assert bad not in r.stderr, (case, r.stderr[-800:])

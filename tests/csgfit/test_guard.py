@@ -136,3 +136,45 @@ def test_a_correct_solid_of_a_part_seen_from_above_is_not_worse_than_the_hull():
     assert check.scan_to_fit < 0.002 and not check.wild
     assert FitCheck(0.0106, 0.0099, 0.0004, 0.03).worse_than_hull is False  # the benchmark's rounded block
     assert FitCheck(0.0154, 0.0021, 0.005, 0.05).worse_than_hull  # the cone's 15-primitive tree
+
+
+def _box_view(views: int, seed: int = 3):
+    """A 60 x 40 x 30 mm box through the virtual scanner (no noise), with the box's exact outward normals."""
+    from csgfit.scanner import ScannerConfig, virtual_scan
+
+    box = trimesh.creation.box((60.0, 40.0, 30.0))
+    scan = virtual_scan(box, ScannerConfig(views=views, flip=False, points=6000, random_pose=False), seed=seed)
+    lo, hi = scan.mesh.bounds
+    q = (scan.points - 0.5 * (lo + hi)) / (0.5 * (hi - lo))  # the face a point lies on: its largest |q|
+    axis = np.argmax(np.abs(q), axis=1)
+    normals = np.zeros_like(q)
+    normals[np.arange(len(q)), axis] = np.sign(q[np.arange(len(q)), axis])
+    return scan, normals
+
+
+def test_facing_seen_needs_support_and_ignores_scattered_normals():
+    from csgfit.assemble.build import facing_seen
+
+    z = np.tile([0.0, 0.0, 1.0], (2000, 1))
+    scattered = np.random.default_rng(0).normal(size=(10, 3))  # stray points' normals: 0.5 %, all directions
+    seen = np.r_[z, scattered / np.linalg.norm(scattered, axis=1, keepdims=True)]
+    tilt = np.radians([0.0, 20.0, 40.0, 90.0, 180.0])
+    probe = np.c_[np.sin(tilt), np.zeros(5), np.cos(tilt)]
+    assert facing_seen(probe, seen).tolist() == [True, True, False, False, False]  # within 30 degrees of +z only
+    assert facing_seen(probe, seen[:5]).all()  # too few normals to tell: every direction counts
+
+
+def test_a_closed_box_scanned_in_one_view_is_not_worse_than_the_hull_but_partial():
+    """One view sees some faces: the true box's others count as material where nothing was scanned unless
+    the check knows which directions the scan saw (the normals); the verdict then says the fit is partial."""
+    scan, normals = _box_view(1)
+    blind = check_fit(scan.points, scan.mesh)
+    assert blind.worse_than_hull  # without normals the correct solid loses to the hull's thin shell
+    check = check_fit(scan.points, scan.mesh, normals=normals)
+    assert not check.wild and check.fit_cd < 0.004  # measured 0.0020 (hull 0.0020); without normals 0.089 (hull 0.038)
+    assert 0.1 < check.seen < 0.5  # measured 0.28: the share of the box's area on the faces this view saw
+    assert verdict(check, 1.0, False) == "partial"
+    full_scan, full_normals = _box_view(6)
+    full = check_fit(full_scan.points, full_scan.mesh, normals=full_normals)
+    assert full.seen > 0.99 and verdict(full, 1.0, False) == "good"
+    assert full.fit_cd == pytest.approx(check_fit(full_scan.points, full_scan.mesh).fit_cd, rel=0.05)

@@ -13,21 +13,24 @@ from csgfit.metrics import evaluate_prediction
 from csgfit.scanner import SCANNER_PRESETS, virtual_scan
 from csgfit.scenes import make_scene, posed_tree, scan_scene
 
-# (kind, scene seed, scanner preset, primitives, max CD_norm, min IoU); measured at 20,000 points, seed 0:
+# (kind, scene seed, scanner preset, primitives, max CD_norm, min IoU, verdict); measured at 20,000 points, seed 0:
 CASES = [
-    ("l_bracket", 0, "full_noisy", 4, 0.0022, 0.975),    # 0.0018 / 0.9818: both holes (the base's from its gap)
-    ("plate_holes", 5, "top4_noisy", 5, 0.0023, 0.970),  # 0.0019 / 0.9745: seen from above only
-    ("shaft_collar", 0, "full_noisy", 2, 0.0025, 0.990),  # 0.0021 / 0.9934: the shaft's gap in the collar is no hole
+    ("l_bracket", 0, "full_noisy", 4, 0.0022, 0.975, "good"),    # 0.0018 / 0.9818: both holes (the base's from its gap)
+    # 0.0019 / 0.9745: seen from above only, so the plate's underside (about half its surface) faces no direction
+    # the scan saw: "partial"
+    ("plate_holes", 5, "top4_noisy", 5, 0.0023, 0.970, "partial"),
+    ("shaft_collar", 0, "full_noisy", 2, 0.0025, 0.990, "good"),  # 0.0021 / 0.9934: the shaft's gap is no hole
 ]
 
 
-@pytest.mark.parametrize("kind, seed, preset, prims, max_cd, min_iou", CASES)
-def test_scanner_like_part(kind, seed, preset, prims, max_cd, min_iou):
+@pytest.mark.parametrize("kind, seed, preset, prims, max_cd, min_iou, verdict", CASES)
+def test_scanner_like_part(kind, seed, preset, prims, max_cd, min_iou, verdict):
     scene = make_scene(kind, seed)
     scan = virtual_scan(scene.mesh, replace(SCANNER_PRESETS[preset], points=20000), seed=seed)
     fit = fit_primitives(scan.points, seed=0, threads=1)
     ev = evaluate_prediction(mesh_of(posed_tree(scene.tree, scan)), fit.to_mesh(), score_iou=True)
-    assert fit.metrics["n_prims"] == prims and fit.metrics["verdict"] == "good" and not fit.metrics["fallback"]
+    assert fit.metrics["n_prims"] == prims and fit.metrics["verdict"] == verdict and not fit.metrics["fallback"]
+    assert (fit.metrics["seen"] < 0.7) == (verdict == "partial")
     assert ev["cd"] <= max_cd and ev["iou"] >= min_iou
 
 

@@ -52,7 +52,7 @@ BAD_CLOUDS = [
     ("collinear", LINE, None, InvalidCloudError, ["one line", "direction"]),
     ("coplanar", PLANE, None, InvalidCloudError, ["one plane", "normal"]),
     ("huge", SPHERE + [1e12, 0.0, 0.0], None, InvalidCloudError, ["1e+12", "at most 1e+09"]),
-    ("float32-precision", SPHERE * 1e-3 + 1e5, None, InvalidCloudError, ["float32", "centroid"]),
+    ("float64-precision", SPHERE * 1e-6 + 1e8, None, InvalidCloudError, ["float64 steps", "1e+08"]),
     ("shape-4-columns", RNG.normal(size=(20, 4)), None, InvalidCloudError, ["(20, 4)", "(N, 3)"]),
     ("shape-1d", np.zeros(3), None, InvalidCloudError, ["(3,)", "(N, 3)"]),
     ("dtype-complex", SPHERE.astype(complex), None, InvalidCloudError, ["complex128"]),
