@@ -128,18 +128,16 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
     voxel = 0.0
     if 0 < target_points < m:
         voxel = _voxel_size_for(pts, int(target_points))
-        pts, nrm, kept, input_map = _voxel_average(pts, nrm, voxel)
+        pts, nrm, kept, input_map, counts = _voxel_average(pts, nrm, voxel)
+        if outlier_nb > 0:
+            pts, nrm, kept, input_map = _keep(np.flatnonzero(~_sparse_voxels(counts)), pts, nrm, kept, input_map)
     else:
         kept = np.arange(m, dtype=np.int64)
         input_map = np.arange(m, dtype=np.int64)
 
     if outlier_nb > 0 and len(pts) > outlier_nb + 1:
         keep = _statistical_inliers(pts, outlier_nb, cfg.outlier_std)
-        new_id = np.full(len(pts), -1, dtype=np.int64)
-        new_id[keep] = np.arange(len(keep))
-        input_map = np.where(input_map >= 0, new_id[np.maximum(input_map, 0)], -1)
-        pts, kept = pts[keep], kept[keep]
-        nrm = None if nrm is None else nrm[keep]
+        pts, nrm, kept, input_map = _keep(keep, pts, nrm, kept, input_map)
     if len(pts) < _MIN_POINTS:
         raise InvalidCloudError(f"preprocess: only {len(pts)} points left after outlier removal; "
                                 f"expected at least {_MIN_POINTS}")
@@ -250,8 +248,36 @@ def _voxel_size_for(points: np.ndarray, target: int) -> float:
     return float(best_v if best_v is not None else v * 1.05)
 
 
+def _keep(keep: np.ndarray, pts, nrm, kept, input_map):
+    """The down-sampled cloud restricted to the points ``keep`` (sorted indices); removed inputs map to -1."""
+    if len(keep) == len(pts):
+        return pts, nrm, kept, input_map
+    new_id = np.full(len(pts), -1, dtype=np.int64)
+    new_id[keep] = np.arange(len(keep))
+    input_map = np.where(input_map >= 0, new_id[np.maximum(input_map, 0)], -1)
+    return pts[keep], None if nrm is None else nrm[keep], kept[keep], input_map
+
+
+#: Down-sampling that merges at least this many input points per voxel (median) also drops the voxels holding
+#: fewer than :data:`SPARSE_VOXEL_SHARE` of that median, and at most 2 points: a dense scan's stray points
+#: (mixed pixels, returns off the part) lie alone in their voxels, so down-sampling the surface 10 x but not
+#: them raised their share 10 x (0.5 % stray points of a 200,000-point scan came out as ~5 % of the 20,000
+#: points, and survived the statistical outlier removal as clusters).
+SPARSE_VOXEL_MEDIAN = 4
+SPARSE_VOXEL_SHARE = 0.15
+
+
+def _sparse_voxels(counts: np.ndarray) -> np.ndarray:
+    """Which voxels of a down-sampling hold so few points they are stray (see :data:`SPARSE_VOXEL_MEDIAN`)."""
+    median = float(np.median(counts))
+    if median < SPARSE_VOXEL_MEDIAN:
+        return np.zeros(len(counts), bool)
+    return (counts < SPARSE_VOXEL_SHARE * median) & (counts <= 2)
+
+
 def _voxel_average(points: np.ndarray, normals: np.ndarray | None, voxel: float):
-    """Average points (and normals) per voxel; output ordered by voxel key (deterministic)."""
+    """Average points (and normals) per voxel; output ordered by voxel key (deterministic). Also returns the
+    number of points in each voxel."""
     cell = np.floor((points - points.min(0)) / voxel).astype(np.int64)
     dims = cell.max(0) + 1
     key = cell[:, 0] + dims[0] * (cell[:, 1] + dims[1] * cell[:, 2])
@@ -264,7 +290,7 @@ def _voxel_average(points: np.ndarray, normals: np.ndarray | None, voxel: float)
 
     avg_normals = None if normals is None else mean(normals / np.maximum(
         np.linalg.norm(normals, axis=1, keepdims=True), 1e-300))
-    return mean(points), avg_normals, first.astype(np.int64), inverse.astype(np.int64)
+    return mean(points), avg_normals, first.astype(np.int64), inverse.astype(np.int64), counts
 
 
 def _statistical_inliers(points: np.ndarray, nb: int, std_ratio: float) -> np.ndarray:

@@ -239,6 +239,18 @@ def test_preprocess_never_upsamples_and_removes_outliers():
     assert pre.noise_sigma < 1e-3 and pre.normal_noise_deg < 1.0
 
 
+def test_dense_scan_down_sampling_drops_lone_stray_points():
+    """0.5 % stray points of a 200,000-point scan, each alone in its voxel, would be ~5 % of the 20,000 points
+    the down-sampling keeps (the surface merges ~10 points a voxel); the voxels holding one or two points go."""
+    points, _ = _scan(_box(), n=200_000)
+    stray = np.random.default_rng(3).uniform(points.min(0) - 2.0, points.max(0) + 2.0, (1000, 3))
+    pre = preprocess(np.r_[points, stray], None, PreprocessConfig(target_points=20000))
+    assert np.mean(pre.input_map[len(points):] >= 0) < 0.06  # measured 0.023 (0.32 without dropping sparse voxels)
+    assert np.mean(pre.input_map[:len(points)] >= 0) > 0.99  # measured 0.9997: the surface stays
+    sparse = preprocess(np.r_[points[:20000], stray[:100]], None, PreprocessConfig(target_points=20000))
+    assert sparse.voxel_size > 0 and np.mean(sparse.input_map[:20000] >= 0) > 0.99  # ~1 point a voxel: no cut
+
+
 def test_normals_of_a_sphere_without_normals_point_outward():
     points, _ = _scan(trimesh.creation.icosphere(subdivisions=4, radius=4.0))
     pre = preprocess(points)
