@@ -45,7 +45,7 @@ assemble:
   stage: greedy_labelled
   epsilon_frac: auto        # labelled samples p +- eps n; auto = 3 sigma, capped at half the wall
   n_volume_samples: 20000   # uniform samples in the box labelled by a vote of nearby normals
-  max_primitives: 16        # largest tree
+  max_primitives: 24        # largest tree (16 bound the larger InverseCSG models: benchmarks/results/external_cap24.md)
   size_penalty: 0.001       # objective cost per primitive (fewer primitives at equal fit)
   min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
                             # surface samples' weight); 0: any gain
