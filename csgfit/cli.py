@@ -322,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         os._exit(130)
     if console and _is_the_program():
         # every output is written and renamed into place: skip the interpreter's teardown of torch, open3d
-        # and the other extension modules (about 0.5 s of every run, measured on 2 cores)
+        # and the other extension modules (0.5-1.0 s for a script that only imports them; on a whole CLI fit of
+        # examples/hex_nut.ply farm-bench measured a median wall ratio of 0.98 against the previous exit)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
