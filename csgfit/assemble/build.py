@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -248,13 +249,25 @@ def facing_seen(normals, seen) -> np.ndarray:
     need = max(8, int(np.ceil(SEEN_MIN_SHARE * len(Q))))
     if len(Q) < need:
         return np.ones(len(normals), bool)
+    tree, near = _direction_cells()
+    count = np.bincount(tree.query(Q)[1], minlength=near.shape[1])  # scan normals per direction cell
+    supported = near @ count >= need
+    return supported[tree.query(np.asarray(normals, dtype=np.float64))[1]]
+
+
+@functools.lru_cache(maxsize=1)
+def _direction_cells():
+    """The cells of :func:`facing_seen` (fixed by the module's constants, so built once): a k-d tree of the
+    :data:`SEEN_DIRECTIONS` directions and the sparse 0/1 matrix of which cells lie within
+    :data:`SEEN_ANGLE_DEG` of each other."""
+    from scipy.sparse import csr_matrix
+
     dirs = _sphere_directions(SEEN_DIRECTIONS)
     tree = cKDTree(dirs)
-    count = np.bincount(tree.query(Q)[1], minlength=len(dirs))  # scan normals per direction cell
-    chord = 2.0 * np.sin(np.radians(SEEN_ANGLE_DEG) / 2.0)
-    near = tree.query_ball_point(dirs, r=chord)
-    supported = np.array([count[i].sum() >= need for i in near])
-    return supported[tree.query(np.asarray(normals, dtype=np.float64))[1]]
+    near = tree.query_ball_point(dirs, r=2.0 * np.sin(np.radians(SEEN_ANGLE_DEG) / 2.0))
+    rows = np.repeat(np.arange(len(dirs)), [len(j) for j in near])
+    cols = np.concatenate([np.asarray(j, dtype=np.int64) for j in near])
+    return tree, csr_matrix((np.ones(len(cols), np.int64), (rows, cols)), shape=(len(dirs), len(dirs)))
 
 
 def _sphere_directions(k: int) -> np.ndarray:

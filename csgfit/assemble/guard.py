@@ -18,8 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import surface_distance
-
 __all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
            "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "PARTIAL_SEEN"]
 
@@ -103,9 +101,8 @@ def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, norm
         return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"))
     lo, hi = np.asarray(mesh.bounds)
     reach = float(np.max(np.r_[hi - P.max(0), P.min(0) - lo])) / diag
-    to_scan, to_surface, share = scan_distances(mesh, P, seed=seed, seen=normals)
-    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, float(np.mean(surface_distance(mesh, P))) / diag,
-                    reach, share if normals is not None else 1.0)
+    to_scan, to_surface, share = scan_distances(mesh, P, seed=seed, seen=normals)  # share 1.0 without normals
+    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, to_scan / diag, reach, share)
 
 
 def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
