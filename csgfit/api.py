@@ -56,6 +56,14 @@ class CSGFit:
         self._mesh = mesh
 
     @property
+    def scan_points(self) -> np.ndarray | None:
+        """The preprocessed scan points the fit was checked against, in the input's coordinates (the stages'
+        ``details.segmentation.points`` plus ``origin``); None without ``details``. Shapes: -> (N, 3)"""
+        if self.details is None:
+            return None
+        return self.details.segmentation.points + self.origin
+
+    @property
     def primitives(self) -> list:
         """The tree's primitives in pre-order."""
         return list(self.tree.primitives())

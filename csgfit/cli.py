@@ -412,7 +412,7 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
     if png is not None:
         from .render import render_fit
 
-        pts = fit.details.segmentation.points + fit.origin  # the stages work in the pipeline's frame
+        pts = fit.scan_points
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
     if report is not None:
         notes = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]

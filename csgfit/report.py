@@ -104,8 +104,7 @@ def report_html(fit, *, units: str | None = None, warnings: Iterable[str] = (), 
     if fit.details is not None:
         from .render import render_fit_png
 
-        pts = fit.details.segmentation.points + fit.origin  # the stages work in the pipeline's frame
-        png = render_fit_png(pts, fit.to_mesh(), title=name, units=units or "")
+        png = render_fit_png(fit.scan_points, fit.to_mesh(), title=name, units=units or "")
         parts.append(f"<p>Top: the fitted solid, shaded. Bottom: the scan coloured by its signed distance to the "
                      f"fit (red outside, blue inside).</p>\n<img alt=\"fitted solid and scan deviation\" "
                      f"src=\"data:image/png;base64,{base64.b64encode(png).decode('ascii')}\">")

@@ -209,3 +209,4 @@ def test_a_scan_far_from_the_origin_fits_as_it_does_near_it():
         np.testing.assert_allclose(b.scale, a.scale, rtol=1e-9)
     np.testing.assert_allclose(far.to_mesh().bounds - offset, near.to_mesh().bounds, atol=1e-6)
     assert far.input.bbox[0][0] > 9.9e5  # the summary describes the input as given
+    np.testing.assert_allclose(far.scan_points - offset, near.scan_points, atol=1e-6)  # the checked points, moved
