@@ -31,10 +31,11 @@ def machine_info() -> dict:
     return info
 
 
-def commit_id() -> str:
+def commit_id(root: Path = REPO) -> str:
+    """The checkout's HEAD commit, ``+dirty`` when tracked files differ from it (``root``: default this one)."""
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
                                capture_output=True, text=True).stdout.strip()
         return sha + ("+dirty" if dirty else "")
     except OSError:  # pragma: no cover

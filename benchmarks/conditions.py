@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import RESULTS, commit_id, relative_paths, write_result  # noqa: E402
 
 _NOISY = dict(noise_frac=0.0005, registration_frac=0.0005, registration_deg=0.05, stray_frac=0.005)
 #: name -> scanner settings (csgfit.scanner.ScannerConfig fields) + ``offset`` (mm added to every coordinate).
@@ -107,15 +107,9 @@ def summarize(rows: list[dict]) -> dict:
 
 def _csgfit_commit() -> str:
     """The commit of the csgfit that ran (PYTHONPATH may point at another checkout than this script's)."""
-    import subprocess
-
     import csgfit
 
-    root = Path(csgfit.__file__).resolve().parents[1]
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
-                           text=True).stdout.strip()
-    return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else "unknown"
+    return commit_id(Path(csgfit.__file__).resolve().parents[1])
 
 
 def main() -> None:
