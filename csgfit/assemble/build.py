@@ -399,14 +399,17 @@ def _unique_rows(cands, inside):
     if not cands:
         return cands, inside
     keep: dict = {}
+    packed = np.packbits(inside, axis=1)  # rows are contiguous: one pass, not one call a row
     for k, c in enumerate(cands):
-        key = (c.role, np.packbits(inside[k]).tobytes())
+        key = (c.role, packed[k].tobytes())
         j = keep.get(key)
         if j is None:
             keep[key] = k
         elif c.role < 0 and np.prod(c.scale) > np.prod(cands[j].scale):
             keep[key] = k
     idx = sorted(keep.values())
+    if len(idx) == len(cands):
+        return cands, inside
     return [cands[k] for k in idx], inside[idx]
 
 

@@ -82,18 +82,32 @@ def candidate_from_primitive(prim, role: int, stats=None, source: str = "free") 
 def inside_matrix(candidates, samples, frames) -> np.ndarray:
     """Inside test of every candidate at every sample, computed once (boxes by frame projections).
 
+    A frame's boxes test only the samples in the box's range along the frame axis where that range holds the
+    fewest (the samples sorted along each frame axis once, the ranges found by binary search): most boxes
+    span a small part of the part, and the same closed-interval tests on fewer samples give the same matrix.
+
     Shapes: samples (S, 3) -> (K, S) bool
     """
     X = np.asarray(samples, float)
     proj = [X @ F for F in frames]
+    order = [[np.argsort(q[:, j], kind="stable") for j in range(3)] for q in proj]
+    along = [np.stack([q[o[j], j] for j in range(3)]) for q, o in zip(proj, order)]  # (3, S) sorted per axis
     out = np.zeros((len(candidates), len(X)), dtype=bool)
     for k, c in enumerate(candidates):
         if c.kind == "box" and c.frame >= 0:
-            q = proj[c.frame]
-            m = (q[:, 0] >= c.lo[0]) & (q[:, 0] <= c.hi[0])
-            m &= (q[:, 1] >= c.lo[1]) & (q[:, 1] <= c.hi[1])
-            m &= (q[:, 2] >= c.lo[2]) & (q[:, 2] <= c.hi[2])
-            out[k] = m
+            f = c.frame
+            lo = [int(np.searchsorted(along[f][j], c.lo[j], side="left")) for j in range(3)]
+            hi = [int(np.searchsorted(along[f][j], c.hi[j], side="right")) for j in range(3)]
+            j = int(np.argmin([h - a for a, h in zip(lo, hi)]))
+            if hi[j] <= lo[j]:
+                continue
+            idx = order[f][j][lo[j]:hi[j]]
+            q = proj[f][idx]
+            m = np.ones(len(idx), dtype=bool)
+            for i in range(3):
+                if i != j:
+                    m &= (q[:, i] >= c.lo[i]) & (q[:, i] <= c.hi[i])
+            out[k, idx[m]] = True
         else:
             out[k] = c.contains(X)
     return out

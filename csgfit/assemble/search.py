@@ -18,7 +18,8 @@ from scipy.sparse.csgraph import connected_components
 
 from regpn.threads import thread_limit
 
-__all__ = ["SearchResult", "search", "merge_samples", "apply_sequence", "overlap_components", "box_components"]
+__all__ = ["SearchResult", "search", "merge_samples", "pack_columns", "apply_sequence", "overlap_components",
+           "box_components"]
 
 OPS = ("union", "difference", "intersection")
 
@@ -66,10 +67,9 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
     err = const
     with thread_limit(1, openmp=False, torch=False):  # small products, many times: see regpn.threads
         for comp in comps:
-            cols = active.copy()
-            cols[active] = inside[np.ix_(comp, np.nonzero(active)[0])].any(0)
-            sub, sub_labels, sub_weight = merge_samples(inside[np.ix_(comp, np.nonzero(cols)[0])], labels[cols],
-                                                        weight[cols])
+            rows = inside if len(comp) == K else inside[comp]  # rows first, then columns: no (K, S) index grid
+            cols = rows.any(0) & active
+            sub, sub_labels, sub_weight = merge_samples(rows[:, cols], labels[cols], weight[cols])
             res = _search_component(sub, sub_labels, sub_weight, roles[comp], penalty, beam, max_steps,
                                     intersection, min_gain, groups=None if groups is None else groups[comp])
             steps.extend((op, int(comp[k])) for op, k in res[0])
@@ -91,7 +91,7 @@ def merge_samples(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray):
     labels = np.asarray(labels, bool)
     if inside.shape[1] == 0:
         return inside, labels, np.asarray(weight, float)
-    packed = np.ascontiguousarray(np.packbits(np.vstack([inside, labels[None]]), axis=0).T)  # (S, bytes)
+    packed = pack_columns(inside, labels)  # (S, bytes)
     keys = packed.view(np.dtype((np.void, packed.shape[1]))).ravel()
     _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     order = np.argsort(first, kind="stable")
@@ -100,6 +100,31 @@ def merge_samples(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray):
     w = np.bincount(rank[inverse.ravel()], weights=np.asarray(weight, float), minlength=len(order))
     cols = first[order]
     return inside[:, cols], labels[cols], w
+
+
+def pack_columns(inside: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Every column of ``inside`` with ``last`` below it as bytes (8 rows a byte, big-endian bits, zero padded):
+    ``np.packbits(np.vstack([inside, last[None]]), axis=0).T``, without the stacked copy and without packing
+    along a strided axis: a column-major ``inside`` (what ``a[:, mask]`` returns) is packed along its
+    contiguous columns, a row-major one by shifts and ors of whole rows (5-20 x faster on (1500, 44000)).
+
+    Shapes: inside (K, S) bool, last (S,) bool -> (S, ceil((K + 1) / 8)) uint8, C-contiguous
+    """
+    K, S = inside.shape
+    nbytes = (K + 1 + 7) // 8
+    bit = np.asarray(last, bool).view(np.uint8) << (7 - K % 8)
+    if inside.flags["F_CONTIGUOUS"] and not inside.flags["C_CONTIGUOUS"]:
+        out = np.zeros((S, nbytes), dtype=np.uint8)
+        out[:, :(K + 7) // 8] = np.packbits(inside.T, axis=1)
+        out[:, K // 8] |= bit
+        return out
+    out = np.zeros((nbytes, S), dtype=np.uint8)
+    rows = np.ascontiguousarray(inside).view(np.uint8)
+    for b in range(8):
+        sel = rows[b::8]  # rows b, b + 8, ...: bit b of bytes 0, 1, ... of their columns
+        out[:len(sel)] |= sel << (7 - b)
+    out[K // 8] |= bit
+    return np.ascontiguousarray(out.T)
 
 
 def apply_sequence(inside: np.ndarray, steps) -> np.ndarray:

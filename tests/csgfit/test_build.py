@@ -8,7 +8,8 @@ from csgfit.assemble.build import BuildConfig, build_tree, chamfer_to_scan, hull
 from csgfit.assemble.candidates import dominant_frames, generate_candidates, inside_matrix, surfaces_from_segments
 from csgfit.csg.evaluate import mesh_of
 from csgfit.assemble.labels import base_epsilon, labelled_samples
-from csgfit.assemble.search import _search_component, apply_sequence, box_components, merge_samples, overlap_components, search
+from csgfit.assemble.search import (_search_component, apply_sequence, box_components, merge_samples, overlap_components,
+                                    pack_columns, search)
 from csgfit.scenes import make_scene, scan_scene
 from csgfit.segmentation import segment
 
@@ -175,3 +176,29 @@ def test_inside_matrix_matches_candidate_contains(plate):
     M = inside_matrix(cands, samples.points, frames)
     for k in range(0, len(cands), max(1, len(cands) // 7)):
         assert np.mean(M[k] == cands[k].contains(samples.points)) > 0.9999
+
+
+def test_inside_matrix_box_ranges_equal_the_full_interval_tests(plate):
+    """The sorted-range shortcut gives exactly the closed-interval tests of every box on every sample."""
+    _, seg, samples = plate
+    surf = surfaces_from_segments(seg.points, seg.normals, seg.segments)
+    frames = dominant_frames(surf, seg.points)
+    cands = generate_candidates(seg.points, surf, frames, tol=0.5)
+    M = inside_matrix(cands, samples.points, frames)
+    boxes = [k for k, c in enumerate(cands) if c.kind == "box" and c.frame >= 0]
+    assert len(boxes) >= 5
+    for k in boxes:
+        q = samples.points @ frames[cands[k].frame]
+        full = np.all((q >= cands[k].lo) & (q <= cands[k].hi), axis=1)
+        assert np.array_equal(M[k], full)
+
+
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_pack_columns_equals_packbits_of_the_stacked_matrix(order):
+    rng = np.random.default_rng(5)
+    for K in (1, 7, 8, 9, 16, 23):
+        inside = np.asarray(rng.random((K, 37)) < 0.4, order=order)
+        last = rng.random(37) < 0.5
+        want = np.packbits(np.vstack([inside, last[None]]), axis=0).T
+        got = pack_columns(inside, last)
+        assert got.flags["C_CONTIGUOUS"] and np.array_equal(got, want)
