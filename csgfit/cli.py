@@ -485,13 +485,16 @@ def _summary(fit, seconds, verbose):
 
     m = fit.metrics
     table = Table(title="csgfit", show_header=True, header_style="bold")
-    for col in ("primitives", "cd", "coverage", "verdict", "seconds"):
+    # cd: the guard's distance (over the fitted surface that faces a direction the scan saw, so a part
+    # scanned from one side is not charged for closing its back); seen: that surface's share
+    for col in ("primitives", "cd", "seen", "coverage", "verdict", "seconds"):
         table.add_column(col, justify="right")
-    cov = m.get("coverage")
+    cov, seen = m.get("coverage"), m.get("seen")
+    cd = m.get("cd_seen") if m.get("cd_seen") is not None else m.get("cd")
     verdict = m.get("verdict") or ("fallback" if m.get("fallback") else "poor")
     colour = {"good": "green", "partial": "cyan", "poor": "yellow", "fallback": "red"}.get(verdict, "yellow")
-    table.add_row(str(m.get("n_prims")), _num(m.get("cd")), "-" if cov is None else f"{cov:.3f}",
-                  f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
+    table.add_row(str(m.get("n_prims")), _num(cd), "-" if seen is None else f"{seen:.2f}",
+                  "-" if cov is None else f"{cov:.3f}", f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)
     console.print(table)
     if verbose:

@@ -210,3 +210,20 @@ def test_a_scan_far_from_the_origin_fits_as_it_does_near_it():
     np.testing.assert_allclose(far.to_mesh().bounds - offset, near.to_mesh().bounds, atol=1e-6)
     assert far.input.bbox[0][0] > 9.9e5  # the summary describes the input as given
     np.testing.assert_allclose(far.scan_points - offset, near.scan_points, atol=1e-6)  # the checked points, moved
+
+
+def test_summary_shows_the_seen_surface_distance_not_the_closed_back(capsys):
+    """A part scanned from one side: the summary's cd is the guard's (seen-surface) distance, with its share,
+    not the symmetric one that charges the closed, unseen back."""
+    from types import SimpleNamespace
+
+    from csgfit.cli import _summary
+
+    fit = SimpleNamespace(metrics={"n_prims": 2, "cd": 0.0912, "cd_seen": 0.00412, "seen": 0.62, "coverage": 0.97,
+                                   "verdict": "partial"}, timings={}, tree=None)
+    _summary(fit, 1.0, verbose=False)
+    out = capsys.readouterr().out
+    assert "0.00412" in out and "0.62" in out and "partial" in out and "0.0912" not in out
+    fit.metrics.update(cd_seen=None, seen=None)  # no check against the scan: the plain distance
+    _summary(fit, 1.0, verbose=False)
+    assert "0.0912" in capsys.readouterr().out
