@@ -85,6 +85,9 @@ _COMMON_PRE = {
 _SNAP = {
     "plane_holes": _bool(True, "round gaps in a face's points (holes whose wall the scanner barely saw) become "
                          "hole walls of the assembly"),
+    "join_bores": _bool(True, "bores whose seen walls stop short of each other (a through bore drilled from both "
+                        "ends, a tee's branch) are joined through the stretch the scanner could not see, where "
+                        "no point lies in it and the material goes on around it"),
     "snap": _bool(True, "snap axes parallel / perpendicular / coaxial, equal radii equal and dimensions to the "
                   "grid, each only when it costs less than the noise"),
     "snap_angle_deg": _float(2.0, 0.0, 20.0, "axes within this angle become parallel / perpendicular"),

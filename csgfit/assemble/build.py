@@ -25,7 +25,7 @@ from ..csg.evaluate import is_solid
 from ..geometry import frame_from_axis, sample_surface, surface_distance
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
-from .holes import hole_wall, plane_holes
+from .holes import bore_joins, hole_wall, plane_holes
 from .labels import labelled_samples
 from .surfaces import CylinderSurface
 from .search import apply_sequence, search
@@ -47,7 +47,8 @@ class BuildConfig:
     samples; split_components: search each part of the candidates' overlap graph alone;
     mesh_resolution: the output section's grid; cd_trials: primitives tried for removal under the Chamfer
     check (0: off); cell_frames: frames that also get cell-decomposition boxes; plane_holes: round gaps in
-    the faces become hole walls (:mod:`csgfit.assemble.holes`); snap, snap_angle_deg,
+    the faces become hole walls (:mod:`csgfit.assemble.holes`); join_bores: bores whose seen walls stop short
+    of each other are joined through the unseen stretch (:func:`csgfit.assemble.holes.bore_joins`); snap, snap_angle_deg,
     snap_grid, snap_cost_frac: design intent after the build (:mod:`csgfit.snap`, applied by the stage).
     """
 
@@ -59,6 +60,7 @@ class BuildConfig:
     beam_width: int = _D["beam_width"]
     split_components: bool = _D["split_components"]
     plane_holes: bool = _D["plane_holes"]
+    join_bores: bool = _D["join_bores"]
     snap: bool = _D["snap"]
     snap_angle_deg: float = _D["snap_angle_deg"]
     snap_grid: float | str = _D["snap_grid"]
@@ -119,6 +121,14 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
                                       0.5 * h.depth, False, np.arange(start[i], start[i + 1]))
                       for i, h in enumerate(holes))
         surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
+    joins = bore_joins(P, Nn, surfaces.cylinders, tol=tol, spacing=spacing) if cfg.join_bores else []
+    if joins:  # the unseen stretch's wall joins the labels; the joined bore is a cavity surface
+        walls = [hole_wall(j.wall) for j in joins]
+        start = np.cumsum([len(PL)] + [len(w[0]) for w in walls])
+        PL, NL = np.concatenate([PL] + [w[0] for w in walls]), np.concatenate([NL] + [w[1] for w in walls])
+        extra = tuple(CylinderSurface(j.axis, j.centre, j.radius, j.lo, j.hi, False, np.arange(start[i], start[i + 1]))
+                      for i, j in enumerate(joins))
+        surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
     frames = dominant_frames(surfaces, P, cfg.max_frames)
     free_c = [(prim, stats, _role_from_normals(prim, P[np.asarray(idx)], Nn[np.asarray(idx)]))
               for prim, stats, idx in free]
@@ -156,6 +166,7 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
         "label_error": (label_err / total_w) if np.isfinite(label_err) else None,
         "cd_scan": cd / diag if diag > 0 else cd, "fallback": fallback,
         "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)), "n_holes": len(holes),
+        "n_bore_joins": len(joins),
     }
     timings["total"] = time.perf_counter() - t0
     return BuildResult(tree=tree, mesh=mesh, metrics=metrics, timings=timings)

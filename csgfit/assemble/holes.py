@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry import circle_fit, orthonormal_basis
 
-__all__ = ["PlaneHole", "plane_holes", "hole_wall"]
+__all__ = ["PlaneHole", "BoreJoin", "plane_holes", "hole_wall", "bore_joins"]
 
 #: Plane segments with fewer points are not searched for holes.
 MIN_PLANE_POINTS = 60
@@ -102,6 +102,170 @@ def hole_wall(hole: PlaneHole, spacing: float | None = None) -> tuple[np.ndarray
     pts = hole.centre + hole.radius * radial[:, None, :] + t[None, :, None] * a
     nrm = np.broadcast_to(-radial[:, None, :], pts.shape)
     return pts.reshape(-1, 3), np.ascontiguousarray(nrm.reshape(-1, 3))
+
+
+@dataclass(frozen=True, eq=False)
+class BoreJoin:
+    """Where a bore's seen wall stops short of another bore (see :func:`bore_joins`): ``wall`` the unseen
+    stretch between them (as a :class:`PlaneHole` from the first bore's end, ``wall.axis`` pointing back along
+    the bore), and the joined bore: ``axis``, ``centre``, ``radius`` and its extent [``lo``, ``hi``] along the
+    axis from the centre. ``kind`` "coaxial" (two bores on one axis: a through bore drilled from both ends) or
+    "crossing" (a bore running into a bore across it: a tee, a cross-drilled hole)."""
+
+    kind: str
+    wall: PlaneHole
+    axis: np.ndarray
+    centre: np.ndarray
+    radius: float
+    lo: float
+    hi: float
+
+
+#: Coaxial bores: axes within this angle; crossing bores: at least 90 degrees less this apart.
+JOIN_ANGLE_DEG = 5.0
+#: Axes (coaxial: the second bore's centre off the first axis; crossing: the skew distance) at most this
+#: fraction of the smaller radius apart; coaxial radii within this fraction of each other.
+JOIN_AXIS_FRAC = 0.25
+JOIN_RADIUS_FRAC = 0.15
+#: Scan points inside the unseen stretch (within 0.9 radius of the axis) that still count as empty (stray points).
+JOIN_MAX_POINTS = 3
+#: Share of the probe ring just outside the stretch's wall that the scan's normals must put in the material.
+JOIN_MIN_INSIDE = 0.8
+
+
+def bore_joins(points, normals, cylinders, *, tol: float, spacing: float) -> list[BoreJoin]:
+    """Bores whose seen walls stop short of each other, joined through the stretch the scanner could not see.
+
+    A scanner sees into a bore only near its opening: a through bore in a long part, drilled from both ends,
+    comes out of the segmentation as two hole cylinders on one axis with nothing between them, and the bore of a
+    tee's branch stops short of the run's bore. Nothing was seen between them, and the assembly's labels (the
+    normal vote of the nearest points, the outer wall's) call that stretch material, so the fitted part keeps a
+    plug of it. Two hole cylinders (concave cylinder surfaces) are joined when
+
+    * they are coaxial (axes within 5 degrees, off by < 0.25 of the smaller radius, radii within 15 %) with a gap
+      between them, or the axis of one runs into the other across it (axes within 5 degrees of perpendicular,
+      skew distance < 0.25 of the smaller radius, the meeting point within the other's extent and past the
+      first one's end);
+    * the stretch between them (the smaller radius, or the first bore's) holds no scan points within 0.9 of its
+      radius (at most 3: stray points) -- a blind hole's bottom, a web between two blind holes or a plug
+      would show there;
+    * the material goes on around it: of a ring of probes 2 ``tol`` outside the stretch's wall, at least 80 %
+      lie behind the nearest scan points' surfaces (the labels' normal vote). Two lugs with coaxial holes and air
+      between them (a clevis) fail this: their inner faces look into the gap.
+
+    ``tol``: the assembly's position tolerance; ``spacing``: the scan's point spacing (of the wall points).
+
+    Shapes: points (N, 3), normals (N, 3) -> list of BoreJoin
+    """
+    P, Nn = np.asarray(points, float), np.asarray(normals, float)
+    holes = [c for c in cylinders if not c.outward]
+    if len(holes) < 2 or len(P) == 0:
+        return []
+    tree = cKDTree(P)
+    cos_par, sin_perp = np.cos(np.radians(JOIN_ANGLE_DEG)), np.sin(np.radians(JOIN_ANGLE_DEG))
+    out: list[BoreJoin] = []
+
+    def add(join):
+        if join is not None and not any(_same_join(join, o, tol) for o in out):
+            out.append(join)
+
+    for i, A in enumerate(holes):  # bores on one axis first: a crossing bore may run into their join
+        for B in holes[i + 1:]:
+            if abs(float(np.asarray(A.axis, float) @ np.asarray(B.axis, float))) > cos_par:
+                add(_coaxial(A, B, P, Nn, tree, tol, spacing))
+    targets = holes + [j for j in out]  # a BoreJoin has the axis / centre / radius / lo / hi of a cylinder
+    for X in holes:
+        for Y in targets:
+            if Y is not X and abs(float(np.asarray(X.axis, float) @ np.asarray(Y.axis, float))) < sin_perp:
+                add(_crossing(X, Y, P, Nn, tree, tol, spacing))
+    return out
+
+
+def _same_join(a: BoreJoin, b: BoreJoin, tol: float) -> bool:
+    """The same joined bore (one bore seen as two cylinder segments gives each pair)."""
+    if a.kind != b.kind or abs(float(a.axis @ b.axis)) < np.cos(np.radians(JOIN_ANGLE_DEG)):
+        return False
+    ends = lambda j: sorted(float(j.centre @ a.axis) + np.array([j.lo, j.hi]) * float(j.axis @ a.axis))
+    d = b.centre - a.centre
+    return bool(np.linalg.norm(d - (d @ a.axis) * a.axis) < tol and np.allclose(ends(a), ends(b), atol=2 * tol))
+
+
+def _coaxial(A, B, P, Nn, tree, tol, spacing):
+    a, b = np.asarray(A.axis, float), np.asarray(B.axis, float)
+    cA, cB = np.asarray(A.centre, float), np.asarray(B.centre, float)
+    r = min(float(A.radius), float(B.radius))
+    d = cB - cA
+    if np.linalg.norm(d - (d @ a) * a) > JOIN_AXIS_FRAC * r or \
+            abs(float(A.radius) - float(B.radius)) > JOIN_RADIUS_FRAC * max(float(A.radius), float(B.radius)):
+        return None
+    tb = float(d @ a)
+    sb = np.sign(float(a @ b))
+    ea = (float(A.lo), float(A.hi))
+    eb = tuple(sorted((tb + sb * float(B.lo), tb + sb * float(B.hi))))
+    first, second = (ea, eb) if ea[0] <= eb[0] else (eb, ea)
+    s0, s1 = first[1], second[0]
+    if s1 - s0 <= 2 * tol:
+        return None  # they meet already
+    if not _unseen_in_material(cA, a, r, s0, s1, P, Nn, tree, tol):
+        return None
+    wall = PlaneHole(-1, -a.copy(), cA + s0 * a, r, s1 - s0, True, float(spacing))
+    lo, hi = first[0], second[1]
+    return BoreJoin("coaxial", wall, a.copy(), cA + 0.5 * (lo + hi) * a, r, -0.5 * (hi - lo), 0.5 * (hi - lo))
+
+
+def _crossing(X, Y, P, Nn, tree, tol, spacing):
+    """Bore X runs along its axis into bore Y (axes about perpendicular)."""
+    x, y = np.asarray(X.axis, float), np.asarray(Y.axis, float)
+    cX, cY = np.asarray(X.centre, float), np.asarray(Y.centre, float)
+    rX, rY = float(X.radius), float(Y.radius)
+    w = cX - cY
+    # closest points of the two axis lines (x . y ~ 0): parameters s on X's axis, u on Y's
+    bxy = float(x @ y)
+    den = 1.0 - bxy * bxy
+    s = (bxy * float(w @ y) - float(w @ x)) / den
+    u = (float(w @ y) - bxy * float(w @ x)) / den
+    if np.linalg.norm((cX + s * x) - (cY + u * y)) > JOIN_AXIS_FRAC * min(rX, rY):
+        return None
+    if not (float(Y.lo) - tol <= u <= float(Y.hi) + tol):
+        return None
+    if s > float(X.hi):
+        s0, s1 = float(X.hi), s - rY  # from X's end to where its axis enters Y's bore
+    elif s < float(X.lo):
+        s0, s1 = s + rY, float(X.lo)
+    else:
+        return None  # X already reaches Y's axis
+    if s1 - s0 <= 2 * tol:
+        return None
+    if not _unseen_in_material(cX, x, rX, s0, s1, P, Nn, tree, tol):
+        return None
+    if s > float(X.hi):
+        wall = PlaneHole(-1, -x.copy(), cX + s0 * x, rX, s1 - s0, True, float(spacing))
+        lo, hi = float(X.lo), s
+    else:
+        wall = PlaneHole(-1, x.copy(), cX + s1 * x, rX, s1 - s0, True, float(spacing))
+        lo, hi = s, float(X.hi)
+    return BoreJoin("crossing", wall, x.copy(), cX + 0.5 * (lo + hi) * x, rX, -0.5 * (hi - lo), 0.5 * (hi - lo))
+
+
+def _unseen_in_material(centre, axis, radius, s0, s1, P, Nn, tree, tol) -> bool:
+    """No scan points in the stretch [s0, s1] of the cylinder (within 0.9 radius), and the scan's normals put
+    a ring of probes 2 tol outside its wall in the material (see :func:`bore_joins`)."""
+    from .labels import _normal_vote
+
+    mid = centre + 0.5 * (s0 + s1) * axis
+    near = tree.query_ball_point(mid, np.hypot(0.5 * (s1 - s0), radius))
+    if near:
+        q = P[np.asarray(near)] - centre
+        t = q @ axis
+        rad = np.linalg.norm(q - t[:, None] * axis, axis=1)
+        if np.count_nonzero((t > s0 + tol) & (t < s1 - tol) & (rad < 0.9 * radius)) > JOIN_MAX_POINTS:
+            return False
+    ex, ey = orthonormal_basis(axis)
+    theta = np.arange(16) * (2 * np.pi / 16)
+    ring = np.cos(theta)[:, None] * ex + np.sin(theta)[:, None] * ey
+    ts = s0 + (np.arange(5) + 0.5) * ((s1 - s0) / 5)
+    X = (centre + ts[:, None, None] * axis + (radius + 2 * tol) * ring[None]).reshape(-1, 3)
+    return bool(np.mean(_normal_vote(X, P, Nn, tree)) >= JOIN_MIN_INSIDE)
 
 
 # ----------------------------------------------------------------------------------------------- helpers

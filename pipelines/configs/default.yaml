@@ -50,6 +50,7 @@ assemble:
   min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
                             # surface samples' weight); 0: any gain
   plane_holes: true         # round gaps in a face (bolt holes, bores the scanner barely saw into) are holes
+  join_bores: true          # bores that stop short of each other with nothing seen between them are one bore
   snap: true                # design intent: parallel / coaxial axes, equal radii, dimensions on the grid
   snap_angle_deg: 2.0       # axes within 2 degrees become exactly parallel / perpendicular
   snap_grid: auto           # rounding step (scan units); auto = largest 1 or 5 x 10^k <= noise sigma / 2

@@ -87,3 +87,76 @@ def test_a_plate_hole_seen_from_above_is_found_and_its_wall_is_written():
     assert np.allclose(np.einsum("ij,ij->i", nrm[:, :2], radial) / found.radius, -1.0)  # towards the axis
     assert pts[:, 2].max() < 3.0 and pts[:, 2].min() > 3.0 - found.depth
     assert len(pts) == pytest.approx(2 * np.pi * found.radius * found.depth / found.spacing ** 2, rel=0.3)
+
+
+def _bar_with_bore(blind_depth: float | None = None):
+    """An 80 x 30 x 30 bar with a radius-6 bore along x: through, or two blind holes ``blind_depth`` deep from
+    the two ends (a web between them)."""
+    bar = trimesh.creation.box((80.0, 30.0, 30.0))
+    turn = trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0))
+    if blind_depth is None:
+        return bar.difference(trimesh.creation.cylinder(radius=6.0, height=100.0, sections=96, transform=turn))
+    for side in (-1, 1):
+        hole = trimesh.creation.cylinder(radius=6.0, height=2 * blind_depth, sections=96, transform=turn)
+        bar = bar.difference(hole.apply_translation((side * 40.0, 0, 0)))
+    return bar
+
+
+def _clevis():
+    """Two 8 mm lugs on a base, 44 mm apart, with a coaxial radius-6 pin hole through both: air between them."""
+    base = trimesh.creation.box((60.0, 30.0, 8.0)).apply_translation((0, 0, -4.0))
+    lugs = [trimesh.creation.box((8.0, 30.0, 40.0)).apply_translation((s * 26.0, 0, 20.0)) for s in (-1, 1)]
+    turn = trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0))
+    pin = trimesh.creation.cylinder(radius=6.0, height=100.0, sections=96, transform=turn).apply_translation((0, 0, 25.0))
+    return trimesh.boolean.union([base, *lugs]).difference(pin)
+
+
+def _stubs(centre_x, half, z=0.0):
+    """Hole cylinder surfaces (radius 6, axis x) covering [c - half, c + half] for each centre in ``centre_x``."""
+    from csgfit.assemble.surfaces import CylinderSurface
+
+    return [CylinderSurface(np.array([1.0, 0, 0]), np.array([c, 0, z]), 6.0, -half, half, False, np.arange(0))
+            for c in centre_x]
+
+
+def test_a_bore_seen_only_from_its_two_ends_is_joined_through():
+    from csgfit.assemble.holes import bore_joins
+
+    mesh = _bar_with_bore()
+    scan = virtual_scan(mesh, replace(SCANNER_PRESETS["full_clean"], random_pose=False, diag_mm=None), seed=0)
+    (join,) = bore_joins(scan.points, _normals(scan.points, mesh), _stubs((-35.0, 35.0), 5.0), tol=0.8,
+                         spacing=0.8)
+    assert join.kind == "coaxial" and join.radius == 6.0
+    assert join.wall.depth == pytest.approx(60.0) and join.hi - join.lo == pytest.approx(80.0)
+
+
+def test_two_blind_holes_with_a_web_between_them_stay_two():
+    from csgfit.assemble.holes import bore_joins
+
+    mesh = _bar_with_bore(blind_depth=30.0)
+    pts, face = trimesh.sample.sample_surface_even(mesh, 20000, seed=0)  # the web's faces are sampled too
+    assert bore_joins(pts, mesh.face_normals[face], _stubs((-35.0, 35.0), 5.0), tol=0.8, spacing=0.8) == []
+
+
+def test_the_coaxial_pin_holes_of_a_clevis_are_not_joined_across_the_air_between_them():
+    from csgfit.assemble.holes import bore_joins
+
+    mesh = _clevis()
+    scan = virtual_scan(mesh, replace(SCANNER_PRESETS["full_clean"], random_pose=False, diag_mm=None), seed=0)
+    assert bore_joins(scan.points, _normals(scan.points, mesh), _stubs((-26.0, 26.0), 4.0, z=25.0), tol=0.8,
+                      spacing=0.8) == []
+
+
+def test_a_scanned_pipe_tee_comes_back_with_its_bores_through():
+    # the conditions benchmark's mm_6_views pipe tee: its bores were fitted from each opening and left a plug
+    # in the middle (IoU 0.515, 5 primitives, verdict good); joined: measured IoU 0.988, CD 0.0024, 4 primitives
+    from csgfit import fit_primitives
+    from csgfit.metrics import volumetric_iou
+    from csgfit.scanner import ScannerConfig
+
+    scene = make_scene("pipe_tee", 7005)
+    scan = virtual_scan(scene.mesh, ScannerConfig(views=6, diag_mm=100.0, noise_frac=0.0005, registration_frac=0.0005,
+                                                  registration_deg=0.05, stray_frac=0.005), seed=7005)
+    fit = fit_primitives(scan.points, seed=0, threads=1)
+    assert fit.metrics["n_prims"] == 4 and fit.metrics["verdict"] == "good"
+    assert volumetric_iou(scan.mesh, fit.to_mesh()) > 0.95
