@@ -227,6 +227,8 @@ def is_template_like(prim) -> bool:
 
 #: Body starts (``fit.body_starts``): the body regressor's m values, the measured harmonic, the rounded box.
 BODY_STARTS = ("regressor", "symmetry", "rounded_box")
+#: Starts that go on to the whole refinement budget after the first third of it (fit_primitive's screening).
+_SCREEN_KEEP = 4
 #: The body regressor's top 3 m values are tried down to this probability (a near-round 12-gon may rank 12 third).
 _MIN_PROBABILITY = 0.005
 
@@ -283,7 +285,8 @@ def fit_body(points, normals, *, body_regressor=None, starts=BODY_STARTS, seed: 
     res = fit_primitive(p, n, kinds=kinds, regressor=None, seed=seed, noise=noise,
                         max_points=max_points, max_nfev=max_nfev, exponent_max=exponent_max,
                         regressor_points=regressor_points, frame=R, extra_starts=extra, name="body",
-                        fit_index=_balanced(p, n, R, max_points, seed), polish=2, polish_nfev=3 * max_nfev)
+                        fit_index=_balanced(p, n, R, max_points, seed), polish=2, polish_nfev=3 * max_nfev,
+                        screen_nfev=max_nfev // 3, screen_keep=_SCREEN_KEEP)
     info["start"], info["m"] = res.source, int(round(float(res.primitive.shape[0])))
     # who proposed the winning m: the regressor and / or the harmonic; [] for a template's m = 4
     info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []

@@ -58,7 +58,7 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
                   noise: float | None = None, max_points: int = 1024, max_nfev: int | None = None,
                   exponent_max: float = 100.0, regressor_points: int = 512, name: str = "",
                   frame=None, extra_starts=(), fit_index=None, polish: int = 0,
-                  polish_nfev: int | None = None) -> FitResult:
+                  polish_nfev: int | None = None, screen_nfev: int = 0, screen_keep: int = 0) -> FitResult:
     """Fit the best single primitive to a cluster.
 
     Parameters
@@ -82,6 +82,9 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     fit_index : (K,) indices of the points the refinement uses instead of ``max_points`` resampled ones.
     polish, polish_nfev : the ``polish`` best refined starts are refined ``polish_nfev`` more evaluations each
         (a many-start fit, such as a part's body, spends its budget on the promising ones).
+    screen_nfev, screen_keep : with more than ``screen_keep`` starts, every start is first refined
+        ``screen_nfev`` evaluations and only the ``screen_keep`` best go on to ``max_nfev`` in all (successive
+        halving: a start with the wrong symmetry count is already worse after a third of its budget).
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
@@ -98,12 +101,24 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
                         regressor_points=regressor_points, frame=frame) + list(extra_starts)
     best, total, done = None, 0, []
     f_scale = max(sigma, 1e-4 * diag)
+    screen = bool(screen_nfev) and bool(max_nfev) and 0 < screen_keep < len(starts) and screen_nfev < max_nfev
     for start in starts:
-        res = refine(fit_pts, start, f_scale=f_scale, max_nfev=max_nfev, exponent_max=exponent_max)
+        res = refine(fit_pts, start, f_scale=f_scale, max_nfev=screen_nfev if screen else max_nfev,
+                     exponent_max=exponent_max)
         total += res[2]
-        done.append((res[0], res[1], start.source))
-        if best is None or res[1] < best[1] * (1 - 1e-9):
-            best = (res[0], res[1], res[2], start.source)
+        done.append((res[0], res[1], start.source, res[2]))
+    if screen:  # the screened best go on; a start that stopped before its screening budget has converged
+        for i in sorted(range(len(done)), key=lambda i: (done[i][1], i))[:screen_keep]:
+            if done[i][3] < screen_nfev:
+                continue
+            res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=max_nfev - screen_nfev,
+                         exponent_max=exponent_max)
+            total += res[2]
+            if res[1] < done[i][1]:
+                done[i] = (res[0], res[1], done[i][2], done[i][3] + res[2])
+    for fitted_start, cost, source, nfev in done:
+        if best is None or cost < best[1] * (1 - 1e-9):
+            best = (fitted_start, cost, nfev, source)
     if polish > 0 and polish_nfev:
         order = sorted(range(len(done)), key=lambda i: (done[i][1], i))[:polish]  # stable: ties by start order
         for i in order:
