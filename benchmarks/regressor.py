@@ -1,13 +1,14 @@
 """The shipped regressor: throughput and robustness (both modes) on freshly generated paper-preset test sets.
 
     python benchmarks/regressor.py [--n 300] [--threads 2] [--weights default] [--baseline OLD.pt]
-                                   [--speed-only] [--name NAME]
+                                   [--conditions clean,noise 0.5%,...] [--seed0 1000] [--speed-only] [--name NAME]
 
 Throughput: clouds/s of Regressor.predict on 1,024 clouds (batch 256), network alone and with refinement,
 beside, in the same run, the unchunked path and the same predictor on the set-abstraction index ops before
 commit 3c12dfa (FPS as a torch loop, ball query on exact distances, no blocks of centres).
 Robustness: clean, Gaussian noise sigma 0.5 / 1 / 2 % of the diagonal, 5 % outliers, 30 % missing (partial,
-cut by a random plane), non-uniform density. Test seeds (1000 + k) are disjoint from the training seed (0).
+cut by a random plane), non-uniform density (``--conditions``: a comma-separated subset). Test seeds (``--seed0``
++ k, default 1000 + k, for the k-th of all conditions) are disjoint from the training seeds (0 and 1).
 Writes benchmarks/results/regressor.json and regressor.md (``regressor_<weights>`` for other weights;
 ``--speed-only``: regressor_speed[_<weights>].json).
 """
@@ -50,7 +51,13 @@ def main() -> None:
                     help="another weights file (.pt) evaluated on the same clouds, e.g. an earlier version")
     ap.add_argument("--name", default=None,
                     help="result name (default regressor[_speed] for the default weights, else with _<weights>)")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS), help="comma-separated subset of the conditions")
+    ap.add_argument("--seed0", type=int, default=1000, help="test set seed of the first condition (+ k for the k-th)")
     args = ap.parse_args()
+    wanted = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    unknown = sorted(set(wanted) - set(CONDITIONS))
+    if unknown:
+        ap.error(f"unknown conditions {unknown}; expected some of {list(CONDITIONS)}")
 
     import numpy as np
     import torch
@@ -155,7 +162,9 @@ def main() -> None:
     base = regpn.predict.Regressor.from_checkpoint(args.baseline) if args.baseline else None
     rows, results = {}, {}
     for k, (name, kw) in enumerate(CONDITIONS.items()):
-        data = generate_split(SynthConfig(preset=preset, **kw), args.n, 1000 + k, "test", workers=2)
+        if name not in wanted:
+            continue
+        data = generate_split(SynthConfig(preset=preset, **kw), args.n, args.seed0 + k, "test", workers=2)
         pts, true = data["points"], data["params"]
         for tag, r in (("", reg), ("baseline ", base)):
             if r is None:

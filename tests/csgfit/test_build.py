@@ -168,23 +168,25 @@ def test_hull_fallback_contains_the_points():
     assert chamfer_to_scan(mesh, pts) < 0.1 * np.linalg.norm(pts.max(0) - pts.min(0))
 
 
-def test_inside_matrix_matches_candidate_contains(plate):
+@pytest.fixture(scope="module")
+def plate_inside(plate):
+    """The plate's candidates, frames, samples and inside matrix."""
     _, seg, samples = plate
     surf = surfaces_from_segments(seg.points, seg.normals, seg.segments)
     frames = dominant_frames(surf, seg.points)
     cands = generate_candidates(seg.points, surf, frames, tol=0.5)
-    M = inside_matrix(cands, samples.points, frames)
+    return cands, frames, samples, inside_matrix(cands, samples.points, frames)
+
+
+def test_inside_matrix_matches_candidate_contains(plate_inside):
+    cands, _, samples, M = plate_inside
     for k in range(0, len(cands), max(1, len(cands) // 7)):
         assert np.mean(M[k] == cands[k].contains(samples.points)) > 0.9999
 
 
-def test_inside_matrix_box_ranges_equal_the_full_interval_tests(plate):
+def test_inside_matrix_box_ranges_equal_the_full_interval_tests(plate_inside):
     """The sorted-range shortcut gives exactly the closed-interval tests of every box on every sample."""
-    _, seg, samples = plate
-    surf = surfaces_from_segments(seg.points, seg.normals, seg.segments)
-    frames = dominant_frames(surf, seg.points)
-    cands = generate_candidates(seg.points, surf, frames, tol=0.5)
-    M = inside_matrix(cands, samples.points, frames)
+    cands, frames, samples, M = plate_inside
     boxes = [k for k, c in enumerate(cands) if c.kind == "box" and c.frame >= 0]
     assert len(boxes) >= 5
     for k in boxes:
