@@ -240,6 +240,7 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
     return {
         "cd": m.get("cd_scan"), "coverage": coverage, "n_prims": int(build.tree.n_primitives), "valid": valid,
         "fallback": fallback, "label_error": m.get("label_error"), "n_candidates": m.get("n_candidates"),
+        "n_holes": m.get("n_holes"), "n_bore_joins": m.get("n_bore_joins"),
         "scan_to_fit": None if check is None else check.scan_to_fit,
         "cd_seen": None if check is None else check.fit_cd,
         "cd_hull": None if check is None else check.hull_cd,

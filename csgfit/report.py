@@ -42,6 +42,8 @@ _METRIC_NOTES = {
     "fallback": "false, or the stand-in returned instead of a fitted tree",
     "label_error": "weighted fraction of inside/outside samples the tree gets wrong",
     "n_candidates": "candidate primitives the assembly chose from",
+    "n_holes": "round gaps in faces given the hole wall the scanner did not see",
+    "n_bore_joins": "bores joined through a stretch the scanner could not see into",
     "scan_to_fit": "mean scan-to-surface distance / scan diagonal",
     "cd_seen": "cd over the surface that faces a direction the scan saw (what the guard compares)",
     "cd_hull": "the convex hull's cd_seen",

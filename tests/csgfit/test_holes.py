@@ -159,4 +159,5 @@ def test_a_scanned_pipe_tee_comes_back_with_its_bores_through():
                                                   registration_deg=0.05, stray_frac=0.005), seed=7005)
     fit = fit_primitives(scan.points, seed=0, threads=1)
     assert fit.metrics["n_prims"] == 4 and fit.metrics["verdict"] == "good"
+    assert fit.metrics["n_bore_joins"] == 2  # the run's two bores through the middle, the branch into the run
     assert volumetric_iou(scan.mesh, fit.to_mesh()) > 0.95
