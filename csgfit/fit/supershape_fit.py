@@ -83,8 +83,8 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     polish, polish_nfev : the ``polish`` best refined starts are refined ``polish_nfev`` more evaluations each
         (a many-start fit, such as a part's body, spends its budget on the promising ones).
     screen_nfev, screen_keep : with more than ``screen_keep`` starts, every start is first refined
-        ``screen_nfev`` evaluations and only the ``screen_keep`` best go on to ``max_nfev`` in all (successive
-        halving: a start with the wrong symmetry count is already worse after a third of its budget).
+        ``screen_nfev`` evaluations and only the ``screen_keep`` best, and the best start of each symmetry count
+        m, go on to ``max_nfev`` in all (successive halving).
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
@@ -107,8 +107,17 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
                      exponent_max=exponent_max)
         total += res[2]
         done.append((res[0], res[1], start.source, res[2]))
-    if screen:  # the screened best go on; a start that stopped before its screening budget has converged
-        for i in sorted(range(len(done)), key=lambda i: (done[i][1], i))[:screen_keep]:
+    if screen:  # the screened best go on, and the best of every symmetry count m; a start that stopped before
+        # its screening budget has converged. After a third of the budget a wrong m can lead by a hair (a
+        # 13-tooth gear's 14-tooth starts, 4 of them, all ahead of its 13-tooth ones): m is what the many
+        # starts are there to decide, so each m keeps its best start
+        ranked = sorted(range(len(done)), key=lambda i: (done[i][1], i))
+        go = set(ranked[:screen_keep])
+        best_of_m: dict = {}
+        for i in ranked:
+            best_of_m.setdefault(int(round(float(done[i][0].shape[0]))), i)
+        go |= set(best_of_m.values())
+        for i in sorted(go, key=ranked.index):
             if done[i][3] < screen_nfev:
                 continue
             res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=max_nfev - screen_nfev,
