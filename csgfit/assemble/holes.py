@@ -20,6 +20,10 @@ far side when that face is unseen).
 :func:`hole_wall` then writes the wall the scanner did not see: points on the hole's cylinder at the density
 of the face, normals towards the axis. The assembly adds them to the labelled samples and gets the hole as
 a cylinder surface; the scan distances and the reported metrics use the real points only.
+
+:func:`bore_joins` does the same for bores seen only near their openings: hole cylinders that stop short of each
+other (one axis, or one running into the other across it) are joined through the stretch between them when no
+scan point lies in it and the material goes on around it, and that stretch gets a wall.
 """
 from __future__ import annotations
 
