@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                        baseline_commit=commit_id(baseline), baseline_failed=sum(any(rc != 0 for rc in r["rc_b"])
                                                                                for r in rows))
     config = {"scans": args.scans, "setting": args.setting, "models": models, "threads": args.threads,
-              "repeat": args.repeat, "baseline": str(baseline) if baseline else None,
+              "repeat": args.repeat, "baseline": f"a checkout of {commit_id(baseline)[:7]}" if baseline else None,
               "command": "csgfit SCAN -o tree.json --threads N -q"}
     path = write_result(args.name, {"config": config, "summary": summary, "rows": rows})
     md = [f"# CLI end to end ({args.setting} scans, {args.threads} threads)", "",
