@@ -114,21 +114,12 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     PL, NL = P, Nn  # the points the labels and cell votes see: the scan, and the hole walls it missed
     holes = plane_holes(P, Nn, surfaces.planes, tol=tol, cylinders=surfaces.cylinders) if cfg.plane_holes else []
     if holes:
-        walls = [hole_wall(h) for h in holes]
-        start = np.cumsum([len(P)] + [len(w[0]) for w in walls])
-        PL, NL = np.concatenate([P] + [w[0] for w in walls]), np.concatenate([Nn] + [w[1] for w in walls])
-        extra = tuple(CylinderSurface(h.axis, h.centre - 0.5 * h.depth * h.axis, h.radius, -0.5 * h.depth,
-                                      0.5 * h.depth, False, np.arange(start[i], start[i + 1]))
-                      for i, h in enumerate(holes))
-        surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
+        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, holes, [
+            (h.axis, h.centre - 0.5 * h.depth * h.axis, h.radius, -0.5 * h.depth, 0.5 * h.depth) for h in holes])
     joins = bore_joins(P, Nn, surfaces.cylinders, tol=tol, spacing=spacing) if cfg.join_bores else []
     if joins:  # the unseen stretch's wall joins the labels; the joined bore is a cavity surface
-        walls = [hole_wall(j.wall) for j in joins]
-        start = np.cumsum([len(PL)] + [len(w[0]) for w in walls])
-        PL, NL = np.concatenate([PL] + [w[0] for w in walls]), np.concatenate([NL] + [w[1] for w in walls])
-        extra = tuple(CylinderSurface(j.axis, j.centre, j.radius, j.lo, j.hi, False, np.arange(start[i], start[i + 1]))
-                      for i, j in enumerate(joins))
-        surfaces = replace(surfaces, cylinders=surfaces.cylinders + extra)
+        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, [j.wall for j in joins],
+                                              [(j.axis, j.centre, j.radius, j.lo, j.hi) for j in joins])
     frames = dominant_frames(surfaces, P, cfg.max_frames)
     free_c = [(prim, stats, _role_from_normals(prim, P[np.asarray(idx)], Nn[np.asarray(idx)]))
               for prim, stats, idx in free]
@@ -170,6 +161,17 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     }
     timings["total"] = time.perf_counter() - t0
     return BuildResult(tree=tree, mesh=mesh, metrics=metrics, timings=timings)
+
+
+def _with_unseen_walls(PL, NL, surfaces, walls, cylinders):
+    """The label points and normals with the walls the scanner did not see (:func:`hole_wall` of each
+    :class:`~csgfit.assemble.holes.PlaneHole` in ``walls``) appended, and ``surfaces`` with one cavity cylinder
+    per wall (``cylinders``: its (axis, centre, radius, lo, hi)) whose points are that wall's."""
+    pts = [hole_wall(w) for w in walls]
+    start = np.cumsum([len(PL)] + [len(p[0]) for p in pts])
+    PL, NL = np.concatenate([PL] + [p[0] for p in pts]), np.concatenate([NL] + [p[1] for p in pts])
+    extra = tuple(CylinderSurface(*c, False, np.arange(start[i], start[i + 1])) for i, c in enumerate(cylinders))
+    return PL, NL, replace(surfaces, cylinders=surfaces.cylinders + extra)
 
 
 def tree_from_steps(steps, cands, points=None, diag: float | None = None, grow: float = 0.0, only=None):

@@ -177,7 +177,7 @@ def bore_joins(points, normals, cylinders, *, tol: float, spacing: float) -> lis
         for B in holes[i + 1:]:
             if abs(float(np.asarray(A.axis, float) @ np.asarray(B.axis, float))) > cos_par:
                 add(_coaxial(A, B, P, Nn, tree, tol, spacing))
-    targets = holes + [j for j in out]  # a BoreJoin has the axis / centre / radius / lo / hi of a cylinder
+    targets = holes + out  # a BoreJoin has the axis / centre / radius / lo / hi of a cylinder
     for X in holes:
         for Y in targets:
             if Y is not X and abs(float(np.asarray(X.axis, float) @ np.asarray(Y.axis, float))) < sin_perp:
@@ -232,22 +232,15 @@ def _crossing(X, Y, P, Nn, tree, tol, spacing):
         return None
     if not (float(Y.lo) - tol <= u <= float(Y.hi) + tol):
         return None
-    if s > float(X.hi):
-        s0, s1 = float(X.hi), s - rY  # from X's end to where its axis enters Y's bore
+    if s > float(X.hi):  # from X's end to where its axis enters Y's bore; the wall runs from X's end
+        s0, s1, wall_from, wall_axis, lo, hi = float(X.hi), s - rY, float(X.hi), -x, float(X.lo), s
     elif s < float(X.lo):
-        s0, s1 = s + rY, float(X.lo)
+        s0, s1, wall_from, wall_axis, lo, hi = s + rY, float(X.lo), float(X.lo), x, s, float(X.hi)
     else:
         return None  # X already reaches Y's axis
-    if s1 - s0 <= 2 * tol:
+    if s1 - s0 <= 2 * tol or not _unseen_in_material(cX, x, rX, s0, s1, P, Nn, tree, tol):
         return None
-    if not _unseen_in_material(cX, x, rX, s0, s1, P, Nn, tree, tol):
-        return None
-    if s > float(X.hi):
-        wall = PlaneHole(-1, -x.copy(), cX + s0 * x, rX, s1 - s0, True, float(spacing))
-        lo, hi = float(X.lo), s
-    else:
-        wall = PlaneHole(-1, x.copy(), cX + s1 * x, rX, s1 - s0, True, float(spacing))
-        lo, hi = s, float(X.hi)
+    wall = PlaneHole(-1, wall_axis.copy(), cX + wall_from * x, rX, s1 - s0, True, float(spacing))
     return BoreJoin("crossing", wall, x.copy(), cX + 0.5 * (lo + hi) * x, rX, -0.5 * (hi - lo), 0.5 * (hi - lo))
 
 
