@@ -12,7 +12,8 @@ says how to make them again:
 * ``export``: ``half`` (float16 storage); ``version``: the semantic version the exported weights carry.
 
 ``default`` is the paper-preset regressor (60-minute budget from scratch: the paper split + 2 x 24,000
-extra objects with 1,536-point pools, scan-like augmentation on half the objects, random y / z flips);
+extra objects with 1,536-point pools, scan-like augmentation on half the objects, random y / z flips, the
+encoder folding y and z);
 ``industrial`` the industrial-preset one (900 s budget, augmentation on 60 % of the objects); ``parts`` the
 regressor of csgfit's free-form bodies (the ``parts`` preset: polygons, stars, toothed discs with m up to 24,
 rounded sections, seen turned about z and at per-axis extent 1; 1,200 s budget).
@@ -34,8 +35,10 @@ _RUN = {"model": "regpn_plus", "model_kwargs": {}, "epochs": 40, "batch": 32, "l
 RECIPES: dict[str, dict] = {
     "default": {
         # 1.1.0: the same recipe on the faster set-abstraction index ops (numpy FPS, GEMM ball query): ~11 % more
-        # steps in the budget
-        "version": "1.1.0",
+        # steps in the budget. 1.2.0: the encoder folds y and z (|y|, |z|: exact symmetries of the paper preset),
+        # so its 512 points cover a quarter of the surface four times as densely (15-minute probe, same seed and
+        # data: validation symmetry 0.892 -> 0.906, fresh partial-view clouds 0.830 -> 0.889)
+        "version": "1.2.0",
         "datasets": {
             # the Table III split (benchmarks/table3.py makes the same one), with pools for the augmentation
             "paper": {"preset": "paper", "train": 9300, "test": 2300, "points": 512, "pool": 1536,
@@ -44,7 +47,8 @@ RECIPES: dict[str, dict] = {
             "paper_extra": {**_PAPER_EXTRA, "seed": 1},
             "paper_extra2": {**_PAPER_EXTRA, "seed": 2},
         },
-        "train": {**_RUN, "data": "paper", "extra_data": ["paper_extra", "paper_extra2"], "seed": 4,
+        "train": {**_RUN, "model_kwargs": {"fold": "yz"}, "data": "paper",
+                  "extra_data": ["paper_extra", "paper_extra2"], "seed": 4,
                   "time_budget": 3600.0, "augment": {"clean": 0.5, **_AUGMENT, "flips": True}},
         "export": {"half": True},
     },

@@ -230,16 +230,23 @@ class PointNet2Encoder(nn.Module):
     nsample1, nsample2 : neighbours per centre
     grouping : "ball" or "knn"
     meridian : append :func:`meridian_features` of the (normalised) cloud to SA1's input
+    fold : axes (a subset of "xyz") whose sign is dropped before anything else, ``"yz"`` for the paper
+        preset: its shapes are mirror-symmetric in y and z (r1, r2 use |cos|, |sin|), so the folded cloud
+        is the same surface, and the encoder is invariant to those flips by construction while its 512
+        points cover a quarter of the surface four times as densely
 
     Shapes: x (B, N, 3), features (B, N, in_features) or None -> (B, out_dim)
     """
 
     def __init__(self, in_features: int = 0, width: float = 0.5, npoint1: int = 128, npoint2: int = 32,
                  radius1: float = 0.5, radius2: float = 1.0, nsample1: int = 16, nsample2: int = 16,
-                 grouping: str = "ball", normalize: bool = True, meridian: bool = False):
+                 grouping: str = "ball", normalize: bool = True, meridian: bool = False, fold: str = ""):
         super().__init__()
         mlp1, mlp2, mlp3 = (scaled(m, width) for m in PAPER_SA_MLPS)
+        if set(fold) - set("xyz") or len(set(fold)) != len(fold):
+            raise ValueError(f"fold must name distinct axes of 'xyz', got {fold!r}")
         self.normalize, self.meridian = normalize, meridian
+        self.fold = ["xyz".index(a) for a in fold]
         in_features += N_MERIDIAN_FEATURES * int(meridian)
         self.sa1 = SetAbstraction(npoint1, radius1, nsample1, in_features, mlp1, grouping)
         self.sa2 = SetAbstraction(npoint2, radius2, nsample2, self.sa1.out_channels, mlp2, grouping)
@@ -247,6 +254,9 @@ class PointNet2Encoder(nn.Module):
         self.out_dim = self.sa3.out_channels + int(normalize)
 
     def forward(self, x: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
+        if self.fold:
+            x = x.clone()
+            x[..., self.fold] = x[..., self.fold].abs()
         if self.normalize:
             s = x.norm(dim=-1).mean(dim=1).clamp_min(1e-8)  # (B,)
             x = x / s.view(-1, 1, 1)

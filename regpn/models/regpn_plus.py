@@ -44,6 +44,7 @@ class RegPointNetPlus(SupershapeRegressor):
     geo_points : points per cloud it is evaluated on (the first ones; clouds are in random order)
     exp_weight : weight of the exponent MSE
     label_smoothing : for the two cross-entropies
+    fold : axes whose sign the encoder drops (:class:`regpn.models.layers.PointNet2Encoder`); "" keeps all
 
     Output: ``{"m_logits": (B, C), "M_logits": (B, C), "exponents_norm": (B, 6), "scales_norm": (B, 2)}``;
     exponents in the order n1, n2, n3, N1, N2, N3, log-normalised; scales a, b min-max normalised.
@@ -59,17 +60,18 @@ class RegPointNetPlus(SupershapeRegressor):
                  grouping: str = "ball",
                  normalize: bool = True, head: Sequence[int] | None = None, dropout: float = 0.0,
                  meridian: bool = True, geo_weight: float = 0.1, geo_points: int = 128, exp_weight: float = 1.0,
-                 label_smoothing: float = 0.0, paper_size: bool = False):
+                 label_smoothing: float = 0.0, paper_size: bool = False, fold: str = ""):
         bb = resolve_backbone(paper_size, nsample, width=width, npoint1=npoint1, npoint2=npoint2,
                               radius1=radius1, radius2=radius2, nsample1=nsample1, nsample2=nsample2)
         head = list(scaled(PAPER_HEAD_HIDDEN, bb["width"]) if head is None else head)
         super().__init__(preset, **bb, grouping=grouping, normalize=normalize, head=head, dropout=dropout,
                          meridian=meridian, geo_weight=geo_weight, geo_points=geo_points,
-                         exp_weight=exp_weight, label_smoothing=label_smoothing)
+                         exp_weight=exp_weight, label_smoothing=label_smoothing, **({"fold": fold} if fold else {}))
         self.geo_weight, self.geo_points = float(geo_weight), int(geo_points)
         self.exp_weight, self.label_smoothing = float(exp_weight), float(label_smoothing)
         self.codec = TargetCodec(self.preset, log_exponents=True)
-        self.encoder = PointNet2Encoder(0, **bb, grouping=grouping, normalize=normalize, meridian=meridian)
+        self.encoder = PointNet2Encoder(0, **bb, grouping=grouping, normalize=normalize, meridian=meridian,
+                                        fold=fold)
         self.C = C = self.preset.n_symmetry
         self.heads = HeadBank(self.encoder.out_dim, head, _head_dims(C), dropout)
         support = [symmetry_support(*self.preset.bounds(PARAM_NAMES[i]), C) for i in SYMMETRY_IDX]
