@@ -297,3 +297,25 @@ def test_parts_preset_classifier_has_24_classes():
     assert torch.all(p[:, 4] == 4) and bool(((p[:, 0] >= 3) & (p[:, 0] <= 24)).all())
     assert bool((cand.pairs[..., 0] <= 24).all()) and torch.all(cand.pairs[..., 1] == 4)
     assert np.isfinite(parts["loss"])
+
+
+def test_fold_makes_the_encoder_flip_invariant():
+    """fold="yz" drops the signs of y and z (exact symmetries of the paper preset): any y / z flip of the
+    input gives the same outputs exactly; without the fold it does not; the fold is in the config (a
+    checkpoint rebuilds it) and old configs without it keep every sign."""
+    x, _ = _batch(B=3, seed=5)
+    folded = _tiny("regpn_plus", seed=1, fold="yz").eval()
+    plain = _tiny("regpn_plus", seed=1).eval()
+    assert folded.config["fold"] == "yz" and "fold" not in plain.config
+    with torch.no_grad():
+        ref, ref_plain = folded(x), plain(x)
+        for signs in ([1, -1, 1], [1, 1, -1], [1, -1, -1]):
+            xf = x * torch.tensor(signs, dtype=x.dtype)
+            out, out_plain = folded(xf), plain(xf)
+            for key in ref:
+                assert torch.equal(out[key], ref[key])
+            assert not torch.allclose(out_plain["M_logits"], ref_plain["M_logits"])
+    clone = build_model(folded.name, **folded.config)
+    assert clone.encoder.fold == [1, 2]
+    with pytest.raises(ValueError, match="fold"):
+        build_model("regpn_plus", **TINY["regpn_plus"], fold="yw")

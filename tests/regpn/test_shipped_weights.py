@@ -16,9 +16,10 @@ from regpn.params import get_preset
 from regpn.synth import SynthConfig, generate_split
 
 N = 48
-# Measured on this set with the default 1.1.0 weights: network symmetry 0.896, acc_strict 0.438 (mean predictor
-# 0.086), median cd 0.00265 (mean predictor 0.033); refined (first 24, two-stage refinement) symmetry 1.000,
-# median cd 8.1e-5. (Default 1.0.0 on the same set: 0.875 / 0.417 / 0.0033; default 0.2.0: 0.771 / 0.401 / 0.0055.)
+# Measured on this set with the default 1.2.0 weights: network symmetry 0.917, acc_strict 0.451 (mean predictor
+# 0.086), median cd 0.00308 (first 24; mean predictor 0.033); refined (first 24, two-stage refinement) symmetry
+# 1.000, median cd 8.1e-5. (1.1.0 on the same set: 0.896 / 0.438 / 0.00265; 1.0.0: 0.875 / 0.417 / 0.0033;
+# 0.2.0: 0.771 / 0.401 / 0.0055.)
 SYM_NET, STRICT_MARGIN, CD_NET = 0.85, 0.33, 0.0032
 SYM_REF, CD_REF = 0.95, 1.1e-4
 
