@@ -3,14 +3,16 @@
     python benchmarks/cli_speed.py [--scans out/benchmarks/scans] [--setting full_noisy] [--models 067,081,...]
                                    [--threads 2] [--repeat 1] [--baseline PATH] [--name cli_speed]
 
-What a user waits for: ``csgfit SCAN -o tree.json --threads 2 -q`` from the process start (Python, torch, open3d
-and the rest imported) to its exit, one run at a time, wall clock (``time.perf_counter`` around the child). The
+What a user waits for: ``csgfit SCAN -o tree.json --threads 2 -q`` from the process start (Python, open3d and
+the rest imported) to its exit, one run at a time, wall clock (``time.perf_counter`` around the child). The
 scans are the ``<model>/<setting>_scan.ply`` clouds that benchmarks/scans.py writes (run it first; default: the
 40 InverseCSG models' full_noisy scans). With ``--baseline PATH`` (another checkout of this repository, e.g. a
 ``git worktree`` of an older commit) every model also runs with that checkout first on ``PYTHONPATH``, A and B in
-turn (A B A B ...), so a drift of the machine's speed moves both; ``ratio`` is A / B per model. A third yardstick,
-``imports``, times a process that only imports what the CLI imports (torch, open3d, scipy, trimesh, manifold3d,
-csgfit) and exits: the part of the wait no fit can remove. Writes benchmarks/results/<name>.json and .md.
+turn (A B A B ...), so a drift of the machine's speed moves both; ``ratio`` is A / B per model, ``same tree``
+whether the two wrote the same tree.json byte for byte. A third yardstick,
+``imports``, times a process that only imports what a fit imports (open3d, scipy, trimesh, manifold3d, csgfit;
+not torch since the shipped weights run on :mod:`regpn.runtime`) and exits: the part of the wait no fit can
+remove. Writes benchmarks/results/<name>.json and .md.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, commit_id, relative_paths, write_result  # noqa: E402
 
-IMPORTS = ("import torch, open3d, scipy.optimize, scipy.spatial, trimesh, manifold3d; "
+IMPORTS = ("import open3d, scipy.optimize, scipy.spatial, trimesh, manifold3d; "
            "import csgfit.cli, csgfit.api, csgfit.stages")
 
 
@@ -73,19 +75,27 @@ def main(argv: list[str] | None = None) -> int:
     baseline = Path(args.baseline).resolve() if args.baseline else None
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        out = str(Path(tmp) / "tree.json")
+        out_a, out_b = Path(tmp) / "a.json", Path(tmp) / "b.json"
         for m in models:
             scan = str(scans / m / f"{args.setting}_scan.ply")
-            cmd = _cli() + [scan, "-o", out, "--threads", str(args.threads), "-q"]
+
+            def cmd(out):
+                return _cli() + [scan, "-o", str(out), "--threads", str(args.threads), "-q"]
+
             row = {"model": m, "a": [], "b": [], "imports": [], "rc_a": [], "rc_b": []}
             for _ in range(args.repeat):
-                sec, rc = _timed(cmd, _env(REPO), args.timeout)
+                sec, rc = _timed(cmd(out_a), _env(REPO), args.timeout)
                 row["a"].append(sec)
                 row["rc_a"].append(rc)
                 if baseline is not None:
-                    sec, rc = _timed(cmd, _env(baseline), args.timeout)
+                    sec, rc = _timed(cmd(out_b), _env(baseline), args.timeout)
                     row["b"].append(sec)
                     row["rc_b"].append(rc)
+                    # the same tree.json byte for byte (both runs wrote one)?
+                    row["same_tree"] = out_a.is_file() and out_b.is_file() and \
+                        out_a.read_bytes() == out_b.read_bytes()
+                for f in (out_a, out_b):
+                    f.unlink(missing_ok=True)
                 row["imports"].append(_timed([sys.executable, "-c", IMPORTS], _env(REPO), args.timeout)[0])
             row["a_s"] = statistics.median(row["a"])
             row["imports_s"] = statistics.median(row["imports"])
@@ -104,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         b = [r["b_s"] for r in rows]
         summary.update(baseline_median_s=statistics.median(b), ratio_median=statistics.median(r["ratio"] for r in rows),
                        baseline_commit=commit_id(baseline), baseline_failed=sum(any(rc != 0 for rc in r["rc_b"])
-                                                                               for r in rows))
+                                                                               for r in rows),
+                       same_tree=sum(bool(r.get("same_tree")) for r in rows))
     config = {"scans": args.scans, "setting": args.setting, "models": models, "threads": args.threads,
               "repeat": args.repeat, "baseline": f"a checkout of {commit_id(baseline)[:7]}" if baseline else None,
               "command": "csgfit SCAN -o tree.json --threads N -q"}
@@ -115,11 +126,12 @@ def main(argv: list[str] | None = None) -> int:
           f"at most 5 s; a process that only imports the modules: median {summary['imports_median_s']:.2f} s."]
     if baseline is not None:
         md.append(f"Baseline {summary['baseline_commit']}: median {summary['baseline_median_s']:.2f} s; median ratio "
-                  f"{summary['ratio_median']:.3f} (this / baseline, pair by pair).")
-    md += ["", "| model | s | baseline s | ratio | imports s |", "|---|---|---|---|---|"]
+                  f"{summary['ratio_median']:.3f} (this / baseline, pair by pair); tree.json byte-identical to the "
+                  f"baseline's for {summary['same_tree']} / {len(rows)}.")
+    md += ["", "| model | s | baseline s | ratio | imports s | same tree |", "|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['model']} | {r['a_s']:.2f} | {r.get('b_s', float('nan')):.2f} | {r.get('ratio', float('nan')):.3f} "
-                  f"| {r['imports_s']:.2f} |")
+                  f"| {r['imports_s']:.2f} | {'yes' if r.get('same_tree') else ('no' if 'same_tree' in r else '')} |")
     path.with_suffix(".md").write_text("\n".join(md) + "\n")
     print(f"wrote {path} and {path.with_suffix('.md')}")
     return 0

@@ -179,7 +179,9 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
     chain = build_chain(cfg)
     origin = local_origin(points)
-    with thread_limit(threads):
+    # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
+    # torch regressor of a user's checkpoint holds its forward pass to one thread itself
+    with thread_limit(threads, torch=False):
         result = chain.run(ScanInput(points - origin if origin.any() else points, normals), seed=int(seed),
                            progress=progress)
         out, check, retried = _guarded(chain, result.output, int(seed))

@@ -1,4 +1,7 @@
-"""The regressor interface used by csgfit and external checks: ``regpn.load_default().predict(clouds)``."""
+"""The torch regressor interface: ``regpn.load_default().predict(clouds)`` (training, evaluation, benchmarks).
+
+csgfit runs the same weights without torch (:mod:`regpn.runtime`, the same outputs to float32 rounding).
+"""
 from __future__ import annotations
 
 import json
@@ -13,11 +16,10 @@ from .errors import CheckpointError
 from .losses import mask_logits
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
+from .runtime import REFINE_POINTS, resample_clouds
 from .threads import thread_limit
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-#: Points per cloud used by the refinement (the first ones; clouds come in random order).
-REFINE_POINTS = 256
 
 
 class Regressor:
@@ -63,14 +65,7 @@ class Regressor:
             raise CheckpointError(path, exc.args[0] if exc.args else repr(preset)) from None
 
     def _resample(self, clouds: np.ndarray, seed: int) -> np.ndarray:
-        B, N, _ = clouds.shape
-        if N == self.n_points:
-            return clouds
-        rng = np.random.default_rng(seed)
-        idx = np.stack([rng.permutation(N)[:self.n_points] if N >= self.n_points
-                        else np.concatenate([rng.permutation(N), rng.integers(0, N, self.n_points - N)])
-                        for _ in range(B)])
-        return np.take_along_axis(clouds, idx[..., None], axis=1)
+        return resample_clouds(clouds, self.n_points, seed)
 
     def predict(self, clouds, refine: bool = False, *, batch_size: int = 256, topk: int = 3,
                 refine_iters: int = 12, polish: int = 3, polish_iters: int = 18, seed: int = 0,
@@ -92,15 +87,15 @@ class Regressor:
         def run(x: torch.Tensor):
             with torch.inference_mode():  # thread-local: set in each worker
                 out = self.model(x)
-                pred = self.model.decode(out).double()
-                rms = torch.full((len(x),), float("nan"), dtype=torch.float64)
+                pred = self.model.decode(out).double().numpy()
+                rms = np.full(len(x), np.nan)
                 if refine:
                     pairs, prob = self.model.topk_symmetry(out, topk)
                     cand = candidates_from_pairs(pred, pairs)
-                    pred, rms = refine_and_select(x, cand, self.preset, prob.clamp_min(1e-12).log(),
+                    pred, rms = refine_and_select(x.numpy(), cand, self.preset, prob.clamp_min(1e-12).log(),
                                                   iters=refine_iters, keep=polish, polish_iters=polish_iters,
                                                   max_points=REFINE_POINTS)
-                return pred.numpy(), rms.numpy()
+                return pred, rms
 
         # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: measured on the
         # 2-core machine 2-3x the rate of one 2-thread call on batches of 256 (the set-abstraction tensors

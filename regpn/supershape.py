@@ -13,16 +13,13 @@ Parameters are ``(..., 10)`` arrays in the order of :data:`regpn.params.PARAM_NA
 from __future__ import annotations
 
 import math
+import sys
 from functools import lru_cache
 
 import numpy as np
 
 from .params import IDX, SupershapeParams, validate_params
 
-try:  # torch is a hard dependency of regpn, but keep the numpy path importable without it
-    import torch
-except ImportError:  # pragma: no cover
-    torch = None
 
 __all__ = [
     "superformula", "log_superformula", "surface_points", "surface_radius", "inside_outside",
@@ -33,7 +30,14 @@ __all__ = [
 # ------------------------------------------------------------------------------------------------
 # backend helpers
 # ------------------------------------------------------------------------------------------------
+def _torch():
+    """The torch module when something has imported it, else None: a tensor can only exist once torch is
+    loaded, so the numpy path never imports torch (csgfit's fits run without it)."""
+    return sys.modules.get("torch")
+
+
 def _is_torch(*xs) -> bool:
+    torch = _torch()
     return torch is not None and any(isinstance(x, torch.Tensor) for x in xs)
 
 
@@ -56,29 +60,29 @@ class _TH:
     """torch backend; logs are clamped at the dtype's tiny so gradients stay finite."""
 
     @staticmethod
-    def cos(x): return torch.cos(x)
+    def cos(x): return _torch().cos(x)
     @staticmethod
-    def sin(x): return torch.sin(x)
+    def sin(x): return _torch().sin(x)
     @staticmethod
-    def log(x): return torch.log(x)
+    def log(x): return _torch().log(x)
     @staticmethod
-    def exp(x): return torch.exp(x)
+    def exp(x): return _torch().exp(x)
     @staticmethod
-    def sqrt(x): return torch.sqrt(x)
+    def sqrt(x): return _torch().sqrt(x)
     @staticmethod
-    def abs(x): return torch.abs(x)
+    def abs(x): return _torch().abs(x)
     @staticmethod
-    def hypot(x, y): return torch.hypot(x, y)
+    def hypot(x, y): return _torch().hypot(x, y)
     @staticmethod
-    def arctan2(y, x): return torch.atan2(y, x)
+    def arctan2(y, x): return _torch().atan2(y, x)
     @staticmethod
-    def logaddexp(x, y): return torch.logaddexp(x, y)
+    def logaddexp(x, y): return _torch().logaddexp(x, y)
     @staticmethod
-    def stack(xs, axis): return torch.stack(torch.broadcast_tensors(*xs), dim=axis)
+    def stack(xs, axis): return _torch().stack(_torch().broadcast_tensors(*xs), dim=axis)
 
     @staticmethod
     def safe_log(x):
-        return torch.log(torch.clamp(x, min=torch.finfo(x.dtype).tiny))
+        return _torch().log(_torch().clamp(x, min=_torch().finfo(x.dtype).tiny))
 
 
 def _backend(*xs):
@@ -90,7 +94,7 @@ def _coerce(x, like=None):
     if _is_torch(x):
         return x
     if like is not None and _is_torch(like):
-        return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+        return _torch().as_tensor(x, dtype=like.dtype, device=like.device)
     return np.asarray(x, dtype=np.float64)
 
 

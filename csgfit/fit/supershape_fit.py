@@ -410,15 +410,12 @@ def load_regressor(weights: str = "default"):
     if weights in (None, "", "default"):
         return _default_regressor()
     import regpn
-    from regpn.predict import Regressor
+    from regpn import runtime
 
     from ..exceptions import ConfigError
 
-    path = Path(str(weights)).expanduser()
     try:
-        if path.suffix == ".pt" or path.parent != Path("."):
-            return Regressor.from_checkpoint(path)
-        return regpn.load_default(str(weights))
+        return runtime.load(weights)
     except FileNotFoundError as exc:
         raise ConfigError(f"fit.weights {weights!r}: {exc}") from None
     except regpn.CheckpointError as exc:  # unsafe, corrupt or foreign: its message names the file and why
@@ -430,8 +427,9 @@ def load_regressor(weights: str = "default"):
 @functools.lru_cache(maxsize=1)
 def _default_regressor():
     try:
-        import regpn
-        return regpn.load_default()
+        from regpn import runtime  # numpy inference: a fit never imports torch for the shipped weights
+
+        return runtime.load("default")
     except Exception:  # no shipped weights (or no model code yet): run without the regressor
         return None
 

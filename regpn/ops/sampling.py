@@ -10,7 +10,6 @@ core was busy.
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from ..threads import thread_limit
@@ -62,27 +61,13 @@ def _first_picks(start, B: int, N: int, device) -> torch.Tensor:
 
 
 def _fps_numpy(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:
-    """The loop of :func:`_fps` in numpy on coordinate planes; d2 = x^2 + y^2 + z^2 summed in that order."""
+    """The loop of :func:`_fps` in numpy (:func:`regpn.runtime.farthest_point_sample`: coordinate planes,
+    d2 = x^2 + y^2 + z^2 summed in that order)."""
+    from ..runtime import farthest_point_sample as fps
+
     B, N, _ = xyz.shape
-    planes = np.ascontiguousarray(xyz.detach().numpy().transpose(2, 0, 1))  # (3, B, N)
-    far = _first_picks(start, B, N, "cpu")[:, 0].numpy()
-    rows = np.arange(B)
-    picks = np.empty((npoint, B), dtype=np.int64)
-    min_d2 = np.full((B, N), np.inf, dtype=planes.dtype)
-    d2 = np.empty_like(min_d2)
-    tmp = np.empty_like(min_d2)
-    for i in range(npoint):
-        picks[i] = far
-        centre = planes[:, rows, far]  # (3, B)
-        np.subtract(planes[0], centre[0, :, None], out=d2)
-        np.square(d2, out=d2)
-        for c in (1, 2):
-            np.subtract(planes[c], centre[c, :, None], out=tmp)
-            np.square(tmp, out=tmp)
-            d2 += tmp
-        np.minimum(min_d2, d2, out=min_d2)
-        far = min_d2.argmax(-1)
-    return torch.from_numpy(np.ascontiguousarray(picks.T))
+    first = _first_picks(start, B, N, "cpu")[:, 0].numpy()
+    return torch.from_numpy(fps(xyz.detach().numpy(), npoint, first))
 
 
 def _fps(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:

@@ -162,8 +162,8 @@ OUTPUTS = ["m.stl", "p.png", "t.json"]
 SIGINT_MOMENTS = {  # id -> (moment, exit code, files left in the output folder)
     "startup-before-main-takes-sigint": ("import:typer", 130, []),
     "main-entered": ("call:csgfit.cli:main", 130, []),
-    "torch-import-starts": ("import:torch", 130, []),
-    "torch-native-init": ("native:torch._C", 130, []),
+    "scipy-import-starts": ("import:scipy.optimize", 130, []),
+    "scipy-native-init": ("native:scipy.spatial._ckdtree", 130, []),
     "open3d-native-init": ("native:open3d.pybind", 130, []),
     "manifold3d-native-init": ("native:manifold3d", 130, []),
     "stage-preprocess": ("stage:preprocess", 130, []),
@@ -179,8 +179,10 @@ SIGINT_MOMENTS = {  # id -> (moment, exit code, files left in the output folder)
     # module finalizers) is left for a Ctrl-C to interrupt, so the moment is never reached
     "interpreter-finishing": ("atexit", 0, OUTPUTS),
     "no-signal": ("never", 0, OUTPUTS),
+    # the shipped weights run on numpy (regpn.runtime): a fit never starts importing torch
+    "torch-never-imported": ("import:torch", 0, OUTPUTS),
 }
-NEVER_REACHED = ("never", "atexit")
+NEVER_REACHED = ("never", "atexit", "import:torch")
 
 
 @pytest.fixture(scope="module")
