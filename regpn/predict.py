@@ -16,10 +16,8 @@ from .errors import CheckpointError
 from .losses import mask_logits
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
-from .runtime import REFINE_POINTS, resample_clouds
+from .runtime import REFINE_POINTS, WEIGHTS_DIR, resample_clouds
 from .threads import thread_limit
-
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
 class Regressor:

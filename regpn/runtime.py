@@ -41,10 +41,10 @@ REFINE_POINTS = 256
 #: Models this runtime runs; others load through torch.
 SUPPORTED_MODELS = ("regpn_plus",)
 
+#: torch's typed storages a checkpoint may name, as numpy dtypes (bfloat16 has none: such files load through torch)
 _STORAGE_DTYPES = {"HalfStorage": np.float16, "FloatStorage": np.float32, "DoubleStorage": np.float64,
-                   "BFloat16Storage": None, "LongStorage": np.int64, "IntStorage": np.int32,
-                   "ShortStorage": np.int16, "CharStorage": np.int8, "ByteStorage": np.uint8,
-                   "BoolStorage": np.bool_}
+                   "LongStorage": np.int64, "IntStorage": np.int32, "ShortStorage": np.int16, "CharStorage": np.int8,
+                   "ByteStorage": np.uint8, "BoolStorage": np.bool_}
 
 
 # -- reading weights ----------------------------------------------------------------------------------------
@@ -70,7 +70,7 @@ class _Unpickler(pickle.Unpickler):
             return OrderedDict
         if (module, name) == ("torch._utils", "_rebuild_tensor_v2"):
             return _rebuild_tensor
-        if module == "torch" and name in _STORAGE_DTYPES and _STORAGE_DTYPES[name] is not None:
+        if module == "torch" and name in _STORAGE_DTYPES:
             return _STORAGE_DTYPES[name]
         raise pickle.UnpicklingError(f"refused: reading it would import {module}.{name} (checkpoints hold plain "
                                      "data only: tensors, numbers, strings, lists, dicts)")
@@ -107,6 +107,12 @@ def read_weights(path: str | Path) -> dict:
                 dt = np.dtype(storage.dtype).newbyteorder("<" if order == "little" else ">")
                 flat = np.frombuffer(blobs[storage.key], dtype=dt)
                 item = flat.itemsize
+                # every element inside the storage: a crafted size / stride must not read past its bytes
+                if len(size) != len(stride) or min(size, default=1) < 0 or min(stride, default=0) < 0 or \
+                        offset < 0 or (min(size, default=1) > 0 and
+                                       offset + sum((n - 1) * st for n, st in zip(size, stride)) >= len(flat)):
+                    raise CheckpointError(path, f"not a readable torch checkpoint (tensor of size {size} and "
+                                                f"stride {stride} outside its storage)")
                 view = np.lib.stride_tricks.as_strided(flat[offset:], shape=size,
                                                        strides=tuple(s * item for s in stride))
                 return np.array(view, dtype=np.dtype(storage.dtype))

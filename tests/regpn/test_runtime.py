@@ -156,3 +156,18 @@ def test_a_fit_never_imports_torch():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_a_tensor_outside_its_storage_is_refused(tmp_path):
+    import zipfile
+
+    src = WEIGHTS_DIR / "default.pt"
+    path = tmp_path / "stretched.pt"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(path, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename.endswith("data/0"):
+                data = data[:8]  # the first tensor's storage cut to 4 float16 values: its size no longer fits
+            zout.writestr(item, data)
+    with pytest.raises(CheckpointError, match="outside its storage"):
+        runtime.read_weights(path)
