@@ -15,6 +15,10 @@ linear layers (as :func:`regpn.models.layers.fold_batchnorm` does for the torch 
   predictor.
 
 ``tests/regpn/test_runtime.py`` holds the two to the same outputs on the shipped weights.
+
+Speed (2-core machine, default weights): one cloud a call ~6 ms, as the torch predictor's single-cloud call
+(5.7 ms); batches of 32 on one thread 235 clouds/s against the torch predictor's 1,100 on two threads, so
+evaluations of many clouds keep using :class:`regpn.predict.Regressor`.
 """
 from __future__ import annotations
 
