@@ -34,11 +34,14 @@ import numpy as np
 
 from .primitives import Primitive, quaternion_from_matrix
 
-__all__ = ["SnapConfig", "Snap", "SnapResult", "CD_SLACK", "snap_tree", "snap_build", "design_grid"]
+__all__ = ["SnapConfig", "Snap", "SnapResult", "CD_SLACK", "MAX_UNDO_TRIALS", "snap_tree", "snap_build", "design_grid"]
 
 #: The snapped tree's scan CD may exceed the unsnapped one's by this fraction (about twice the sampling noise of
 #: the CD's mesh-to-scan half, 20000 samples).
 CD_SLACK = 0.01
+#: Most snapped primitives whose undoing is tried one by one when the snapped tree fails its check; a larger tree
+#: goes back to its unsnapped build at once.
+MAX_UNDO_TRIALS = 8
 _MIN_POINTS = 10  # a primitive with fewer points has no say in the cost
 _XYZ = "xyz"
 
@@ -161,6 +164,11 @@ def snap_build(build, points, *, noise_sigma: float, spacing: float, config: Sna
     mesh, cd = evaluate(res)
     if cd is None:
         res = res.undo(_coincident(res.tree, mesh), "not a solid")
+        mesh, cd = evaluate(res)
+    if (cd is None or cd > limit) and len(res.snapped) > MAX_UNDO_TRIALS:
+        # each trial is a whole evaluation of the tree (seconds for a large one: 32 s for the trials of the scanned cow, spot):
+        # a large tree whose snaps fail the check goes back to the unsnapped build at once
+        res = res.undo(list(res.snapped), "cd")
         mesh, cd = evaluate(res)
     if cd is None or cd > limit:
         trials = [k for _, k in sorted((c, k) for k in res.snapped

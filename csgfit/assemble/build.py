@@ -69,7 +69,10 @@ class BuildConfig:
     # builder constants (not pipeline settings)
     intersection: bool = True
     n_surface: int = 12000
-    max_frames: int = 6
+    # frames of box candidates: a part of many cuboids in as many orientations needs one per cuboid
+    # (nine_cuboids has 15; with 6 its largest cuboid got no box: scan coverage 0.86 -> 0.99 with 12); parts
+    # with at most 6 (34 of the 40 InverseCSG models) are unchanged
+    max_frames: int = 12
     max_depths: int = 3
     cell_frames: int = 2
     cd_trials: int = 4

@@ -204,3 +204,23 @@ def test_pack_columns_equals_packbits_of_the_stacked_matrix(order):
         want = np.packbits(np.vstack([inside, last[None]]), axis=0).T
         got = pack_columns(inside, last)
         assert got.flags["C_CONTIGUOUS"] and np.array_equal(got, want)
+
+
+def test_eight_boxes_in_eight_orientations_each_get_a_frame():
+    """One frame per orientation, up to BuildConfig.max_frames (12): with 6 frames this part came back poor
+    (coverage 0.82, cd 0.0120); measured with 12: coverage 0.964, cd 0.0027, 11 primitives, good."""
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    import csgfit
+    from csgfit.csg.tree import CSGTree
+    from csgfit.primitives import Primitive
+
+    rng = np.random.default_rng(3)
+    boxes = [Primitive.box(((i % 4) * 30.0, (i // 4) * 30.0, 0.0), rng.uniform(10, 18, 3),
+                           Rotation.random(random_state=100 + i).as_matrix()) for i in range(8)]
+    mesh = CSGTree.union(*boxes).to_trimesh()
+    pts, face = trimesh.sample.sample_surface(mesh, 24000, seed=1)
+    fit = csgfit.fit_primitives(np.hstack([pts, mesh.face_normals[face]]), seed=0, threads=2)
+    assert fit.metrics["verdict"] == "good"
+    assert fit.metrics["coverage"] > 0.95 and fit.metrics["cd"] < 0.004

@@ -184,3 +184,30 @@ def test_a_nearly_round_section_becomes_a_circle_and_a_gear_stays_a_gear():
     res = snap_tree(CSGTree.leaf(gear), _scan(CSGTree.leaf(gear)), noise_sigma=SIGMA, spacing=0.3,
                     config=SnapConfig(grid=0.05))
     assert not any("section round" in s.what for s in res.snaps)
+
+
+def test_a_large_tree_failing_its_snap_check_goes_back_at_once(monkeypatch):
+    """More than MAX_UNDO_TRIALS snapped primitives and a failed check: one evaluation, every snap undone (the
+    one-by-one trials cost a whole evaluation each: 32 s on the scanned cow)."""
+    import csgfit.assemble.build as build_mod
+    from csgfit.assemble.build import BuildResult
+    from csgfit.snap import MAX_UNDO_TRIALS, snap_build
+
+    rng = np.random.default_rng(0)
+    boxes = [Primitive.box((12.0 * i + 0.013, 0.011, 3.009), (10.02, 9.98, 6.013), TILT) for i in range(10)]
+    tree = CSGTree.union(*boxes)
+    truth = CSGTree.union(*[Primitive.box((12.0 * i, 0.0, 3.0), (10, 10, 6)) for i in range(10)])
+    points = _scan(truth) + rng.normal(0, 1e-6, (20000, 3))
+    calls = []
+
+    def failing_cd(mesh, pts, n, seed):  # every snapped tree "fails": 10 % above the unsnapped one's CD
+        calls.append(1)
+        return 1.1 * 0.01 * float(np.linalg.norm(np.ptp(pts, axis=0)))
+
+    monkeypatch.setattr(build_mod, "chamfer_to_scan", failing_cd)
+    build = BuildResult(tree=tree, mesh=tree.to_trimesh(), metrics={"cd_scan": 0.01})
+    out = snap_build(build, points, noise_sigma=SIGMA, spacing=0.3, config=SnapConfig(grid=0.05),
+                     mesh_resolution=(64, 32))
+    assert len({s["primitive"] for s in out.metrics["design_intent"]["snaps"]}) > MAX_UNDO_TRIALS
+    assert out.metrics["snaps"] == 0 and out.tree is not None and out.metrics["cd_scan"] == 0.01
+    assert len(calls) == 1  # the snapped tree once; none for ten one-by-one trials
