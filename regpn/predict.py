@@ -4,7 +4,6 @@ csgfit runs the same weights without torch (:mod:`regpn.runtime`, the same outpu
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from .errors import CheckpointError
 from .losses import mask_logits
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
-from .runtime import REFINE_POINTS, WEIGHTS_DIR, resample_clouds
+from .runtime import REFINE_POINTS, WEIGHTS_DIR, checkpoint_meta, prepare_clouds, resample_clouds
 from .threads import thread_limit
 
 
@@ -49,16 +48,10 @@ class Regressor:
         path = Path(path)
         ck = load_checkpoint(path)
         model = model_from_checkpoint(ck, path)
-        meta = ck.get("meta")
-        meta_path = path.with_suffix(".json")
-        if meta is None and meta_path.is_file():
-            try:
-                meta = json.loads(meta_path.read_text())
-            except (OSError, ValueError) as exc:
-                raise CheckpointError(path, f"unreadable metadata {meta_path.name} ({exc})") from None
+        meta = checkpoint_meta(ck, path)
         preset = ck.get("preset", ck["config"].get("preset", "paper"))
         try:
-            return cls(model, preset, meta=meta or {})
+            return cls(model, preset, meta=meta)
         except (KeyError, TypeError) as exc:  # an unknown or malformed preset name
             raise CheckpointError(path, exc.args[0] if exc.args else repr(preset)) from None
 
@@ -74,13 +67,7 @@ class Regressor:
         Levenberg-Marquardt steps, the ``polish`` best continued ``polish_iters`` steps, and the most probable
         of those under residual x class prior (:func:`regpn.refine.refine_and_select`).
         """
-        arr = np.asarray(clouds, dtype=np.float32)
-        single = arr.ndim == 2
-        if single:
-            arr = arr[None]
-        if arr.ndim != 3 or arr.shape[-1] != 3:
-            raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
-        arr = self._resample(arr, seed)
+        arr, single = prepare_clouds(clouds, self.n_points, seed)
 
         def run(x: torch.Tensor):
             with torch.inference_mode():  # thread-local: set in each worker

@@ -36,7 +36,7 @@ from .params import EXPONENT_IDX, PARAM_NAMES, SYMMETRY_IDX, get_preset
 from .refine import candidates_from_pairs, refine_and_select
 from .threads import thread_limit
 
-__all__ = ["read_weights", "farthest_point_sample", "ball_query", "resample_clouds", "NumpyRegressor", "load",
+__all__ = ["read_weights", "checkpoint_meta", "farthest_point_sample", "ball_query", "resample_clouds", "prepare_clouds", "NumpyRegressor", "load",
            "SUPPORTED_MODELS"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -139,6 +139,21 @@ def read_weights(path: str | Path) -> dict:
     return ck
 
 
+def checkpoint_meta(ck: dict, path: str | Path) -> dict:
+    """The metadata of a read checkpoint: the one embedded in exported weights, else the .json beside the file,
+    else {}. Raises CheckpointError when that .json cannot be read."""
+    meta = ck.get("meta")
+    meta_path = Path(path).with_suffix(".json")
+    if meta is None and meta_path.is_file():
+        import json
+
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError) as exc:
+            raise CheckpointError(Path(path), f"unreadable metadata {meta_path.name} ({exc})") from None
+    return meta or {}
+
+
 def _tensors(obj, tensor):
     """``obj`` with every rebuilt-tensor spec replaced by its array."""
     if isinstance(obj, tuple) and len(obj) == 5 and obj[0] == "tensor" and isinstance(obj[1], _Storage):
@@ -236,6 +251,20 @@ def resample_clouds(clouds: np.ndarray, n_points: int, seed: int) -> np.ndarray:
                     else np.concatenate([rng.permutation(N), rng.integers(0, N, n_points - N)])
                     for _ in range(B)])
     return np.take_along_axis(clouds, idx[..., None], axis=1)
+
+
+def prepare_clouds(clouds, n_points: int, seed: int) -> tuple[np.ndarray, bool]:
+    """float32 clouds (B, n_points, 3) for a predictor, and whether one cloud (N, 3) came in.
+
+    Raises ValueError for any other shape.
+    """
+    arr = np.asarray(clouds, dtype=np.float32)
+    single = arr.ndim == 2
+    if single:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[-1] != 3:
+        raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
+    return resample_clouds(arr, n_points, seed), single
 
 
 # -- the model ----------------------------------------------------------------------------------------------
@@ -413,30 +442,12 @@ class NumpyRegressor:
             net = _RegPointNetPlus(dict(ck["config"]), ck["state_dict"])
         except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise CheckpointError(path, f"{ck['model']!r} weights the numpy runtime cannot run ({exc})") from None
-        meta = ck.get("meta")
-        meta_path = path.with_suffix(".json")
-        if meta is None and meta_path.is_file():
-            import json
-
-            try:
-                meta = json.loads(meta_path.read_text())
-            except (OSError, ValueError) as exc:
-                raise CheckpointError(path, f"unreadable metadata {meta_path.name} ({exc})") from None
-        return cls(net, meta=meta, name=ck["model"])
-
-    def _clouds(self, clouds, seed: int) -> tuple[np.ndarray, bool]:
-        arr = np.asarray(clouds, dtype=np.float32)
-        single = arr.ndim == 2
-        if single:
-            arr = arr[None]
-        if arr.ndim != 3 or arr.shape[-1] != 3:
-            raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
-        return resample_clouds(arr, self.n_points, seed), single
+        return cls(net, meta=checkpoint_meta(ck, path), name=ck["model"])
 
     def predict(self, clouds, refine: bool = False, *, batch_size: int = 32, topk: int = 3, refine_iters: int = 12,
                 polish: int = 3, polish_iters: int = 18, seed: int = 0, return_residual: bool = False):
         """As :meth:`regpn.predict.Regressor.predict`. Shapes: (B, N, 3) or (N, 3) -> (B, 10) [or (10,)]"""
-        arr, single = self._clouds(clouds, seed)
+        arr, single = prepare_clouds(clouds, self.n_points, seed)
         preds, residuals = [], []
         with thread_limit(1, torch=False):
             for i in range(0, len(arr), max(1, int(batch_size))):
