@@ -77,10 +77,10 @@ class Regressor:
                 if refine:
                     pairs, prob = self.model.topk_symmetry(out, topk)
                     cand = candidates_from_pairs(pred, pairs)
-                    pred, rms = refine_and_select(x.numpy(), cand, self.preset, prob.clamp_min(1e-12).log(),
+                    pred, rms = refine_and_select(x, cand, self.preset, prob.clamp_min(1e-12).log(),
                                                   iters=refine_iters, keep=polish, polish_iters=polish_iters,
-                                                  max_points=REFINE_POINTS)
-                return pred, rms
+                                                  max_points=REFINE_POINTS)  # torch: the batches' faster backend
+                return np.asarray(pred), np.asarray(rms)
 
         # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: measured on the
         # 2-core machine 2-3x the rate of one 2-thread call on batches of 256 (the set-abstraction tensors
