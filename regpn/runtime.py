@@ -36,8 +36,8 @@ from .params import EXPONENT_IDX, PARAM_NAMES, SYMMETRY_IDX, get_preset
 from .refine import candidates_from_pairs, refine_and_select
 from .threads import thread_limit
 
-__all__ = ["read_weights", "checkpoint_meta", "farthest_point_sample", "ball_query", "resample_clouds", "prepare_clouds", "NumpyRegressor", "load",
-           "SUPPORTED_MODELS"]
+__all__ = ["read_weights", "checkpoint_meta", "farthest_point_sample", "ball_query", "resample_clouds",
+           "prepare_clouds", "NumpyRegressor", "load", "SUPPORTED_MODELS"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 #: Points per cloud used by the refinement (the first ones; clouds come in random order).
