@@ -15,7 +15,7 @@ from .errors import CheckpointError
 from .losses import mask_logits
 from .params import get_preset
 from .refine import candidates_from_pairs, refine_and_select
-from .runtime import REFINE_POINTS, WEIGHTS_DIR, checkpoint_meta, prepare_clouds, resample_clouds
+from .runtime import REFINE_POINTS, WEIGHTS_DIR, checkpoint_meta, prepare_clouds
 from .threads import thread_limit
 
 
@@ -54,9 +54,6 @@ class Regressor:
             return cls(model, preset, meta=meta)
         except (KeyError, TypeError) as exc:  # an unknown or malformed preset name
             raise CheckpointError(path, exc.args[0] if exc.args else repr(preset)) from None
-
-    def _resample(self, clouds: np.ndarray, seed: int) -> np.ndarray:
-        return resample_clouds(clouds, self.n_points, seed)
 
     def predict(self, clouds, refine: bool = False, *, batch_size: int = 256, topk: int = 3,
                 refine_iters: int = 12, polish: int = 3, polish_iters: int = 18, seed: int = 0,
@@ -101,12 +98,10 @@ class Regressor:
 
         Shapes: clouds (B, N, 3) -> params (B, 10), m (B, k) int, probability (B, k)
         """
-        arr = np.asarray(clouds, dtype=np.float32)
-        if arr.ndim != 3 or arr.shape[-1] != 3:
-            raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
+        arr, _ = prepare_clouds(clouds, self.n_points, seed, allow_single=False)
         if not getattr(self.model, "classifies_symmetry", False):
             raise TypeError(f"{type(self.model).__name__} regresses m; it has no class probabilities")
-        x = torch.from_numpy(np.ascontiguousarray(self._resample(arr, seed)))
+        x = torch.from_numpy(np.ascontiguousarray(arr))
         with thread_limit(1, blas=False, openmp=False), torch.inference_mode():
             out = self.model(x)
             pred = self.model.decode(out).double().numpy()

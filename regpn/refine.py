@@ -198,9 +198,7 @@ def refine_and_select(points, init, preset: Preset, log_prior, *, iters: int = 1
     if polish_iters:
         if keep and keep < params.shape[1]:  # only the front-runners go on
             idx = np.argsort(posterior_score(rms, lp, n), axis=1, kind="stable")[:, :keep]
-            rows = np.arange(len(idx))[:, None]
-            params = params[_torch().as_tensor(rows), _torch().as_tensor(idx)] if _is_torch(params) \
-                else params[rows, idx]
+            params = params[np.arange(len(idx))[:, None], idx]  # numpy index arrays serve tensors too
             lp = np.take_along_axis(lp, idx, axis=1)
         params, rms = refine(points, params, preset, iters=polish_iters, max_points=max_points)
     return select_best(params, rms, log_prior=lp, n_points=n)

@@ -253,13 +253,13 @@ def resample_clouds(clouds: np.ndarray, n_points: int, seed: int) -> np.ndarray:
     return np.take_along_axis(clouds, idx[..., None], axis=1)
 
 
-def prepare_clouds(clouds, n_points: int, seed: int) -> tuple[np.ndarray, bool]:
+def prepare_clouds(clouds, n_points: int, seed: int, *, allow_single: bool = True) -> tuple[np.ndarray, bool]:
     """float32 clouds (B, n_points, 3) for a predictor, and whether one cloud (N, 3) came in.
 
-    Raises ValueError for any other shape.
+    Raises ValueError for any other shape (and for one cloud without ``allow_single``).
     """
     arr = np.asarray(clouds, dtype=np.float32)
-    single = arr.ndim == 2
+    single = arr.ndim == 2 and allow_single
     if single:
         arr = arr[None]
     if arr.ndim != 3 or arr.shape[-1] != 3:
@@ -379,14 +379,14 @@ class _RegPointNetPlus:
             h = _mlp(h, rest, last_relu=False)
         return new_xyz, np.maximum(h.max(axis=2), 0)
 
-    def decode(self, out: dict[str, np.ndarray], m=None, M=None) -> np.ndarray:
-        """Raw parameters (B, 10) float64: the argmax m, M (or the given ones) and the decoded regressions."""
+    def decode(self, out: dict[str, np.ndarray]) -> np.ndarray:
+        """Raw parameters (B, 10) float64: the argmax m, M and the decoded regressions."""
         e, sc = out["exponents_norm"], out["scales_norm"]
         z = np.zeros((len(e), 1), e.dtype)
         raw = self.codec.decode(np.concatenate([z, e[:, :3], z, e[:, 3:], sc], axis=1).astype(np.float32))
         mi, Mi = SYMMETRY_IDX
-        raw[:, mi] = self._argmax(out["m_logits"], self.support[0]) if m is None else m
-        raw[:, Mi] = self._argmax(out["M_logits"], self.support[1]) if M is None else M
+        raw[:, mi] = self._argmax(out["m_logits"], self.support[0])
+        raw[:, Mi] = self._argmax(out["M_logits"], self.support[1])
         return raw
 
     def probabilities(self, logits: np.ndarray, support: np.ndarray) -> np.ndarray:
@@ -472,11 +472,9 @@ class NumpyRegressor:
 
         Shapes: clouds (B, N, 3) -> params (B, 10), m (B, k) int, probability (B, k)
         """
-        arr = np.asarray(clouds, dtype=np.float32)
-        if arr.ndim != 3 or arr.shape[-1] != 3:
-            raise ValueError(f"clouds must have shape (B, N, 3), got {arr.shape}")
+        arr, _ = prepare_clouds(clouds, self.n_points, seed, allow_single=False)
         with thread_limit(1, torch=False):
-            out = self.net.forward(resample_clouds(arr, self.n_points, seed))
+            out = self.net.forward(arr)
         prob = self.net.probabilities(out["m_logits"], self.net.support[0])
         idx = np.argsort(-prob, axis=-1, kind="stable")[:, :min(int(k), prob.shape[-1])]
         return self.net.decode(out), idx + 1, np.take_along_axis(prob, idx, axis=-1)
