@@ -68,6 +68,10 @@ class SupershapeParams:
         return cls(**{p: float(d[p]) for p in PARAM_NAMES if p in d})
 
 
+_POSITIVE = np.array(EXPONENT_IDX + SCALE_IDX)
+_NON_NEGATIVE = np.array(SYMMETRY_IDX)
+
+
 def validate_params(params) -> np.ndarray:
     """Check a (..., 10) parameter array; raise :class:`ParameterError` naming the bad value.
 
@@ -77,6 +81,9 @@ def validate_params(params) -> np.ndarray:
     arr = np.asarray(params, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != N_PARAMS:
         raise ParameterError(f"expected (..., {N_PARAMS}) supershape parameters, got shape {arr.shape}")
+    # one pass for the common case (the fits call this per residual evaluation); the messages below
+    if (np.isfinite(arr).all() and (arr[..., _POSITIVE] > 0).all() and (arr[..., _NON_NEGATIVE] >= 0).all()):
+        return arr
     if not np.all(np.isfinite(arr)):
         bad = [PARAM_NAMES[i] for i in range(N_PARAMS) if not np.all(np.isfinite(arr[..., i]))]
         raise ParameterError(f"supershape parameter(s) not finite: {', '.join(bad)}")

@@ -22,7 +22,7 @@ from .params import IDX, SupershapeParams, validate_params
 
 
 __all__ = [
-    "superformula", "log_superformula", "surface_points", "surface_radius", "inside_outside",
+    "superformula", "log_superformula", "surface_points", "surface_radius", "surface_radius_grad", "inside_outside",
     "radial_distance", "sample_surface", "mesh", "to_manifold", "to_trimesh", "volume", "as_param_array",
 ]
 
@@ -198,6 +198,70 @@ def surface_radius(points, params):
     r2 = _r2(phi, p)
     # r2 * sqrt(r1² cos² + sin²), written with hypot so huge r1 cannot overflow the square
     return r2 * xp.hypot(r1 * xp.cos(phi), xp.sin(phi))
+
+
+def _log_superformula_grad(t, m, n1, n2, n3, a, b):
+    """numpy: (log r(t), d log r / dt, d log r / d(m, n1, n2, n3, a, b) stacked on a last axis of 6)."""
+    u = m * t / 4.0
+    cu, su = np.cos(u), np.sin(u)
+    la = _NP.safe_log(np.abs(cu)) - np.log(a)
+    lb = _NP.safe_log(np.abs(su)) - np.log(b)
+    A, B = n2 * la, n3 * lb
+    S = _NP.logaddexp(A, B)
+    L = -S / n1
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        wa, wb = np.exp(A - S), np.exp(B - S)  # the two terms' shares of the sum (0 where a term vanishes)
+        ta = np.where(wa > 0, wa * su / cu, 0.0)  # wa tan u: 0 at the zeros of cos u (n2 > 0)
+        tb = np.where(wb > 0, wb * cu / su, 0.0)  # wb cot u
+        dn2 = np.where(wa > 0, -wa * la / n1, 0.0)
+        dn3 = np.where(wb > 0, -wb * lb / n1, 0.0)
+    k = (n2 * ta - n3 * tb) / (4.0 * n1)
+    dpar = np.stack(np.broadcast_arrays(t * k, -L / n1, dn2, dn3, wa * n2 / (a * n1), wb * n3 / (b * n1)), -1)
+    return L, m * k, dpar
+
+
+def surface_radius_grad(points, params):
+    """numpy only: ``(R(P), dR/dP, dR/dparams)``, :func:`surface_radius` with its exact derivatives (the
+    chain rule through θ, r1(θ), φ and r2(φ)); ``R`` is the same array :func:`surface_radius` returns.
+
+    On the z axis (ρ = 0) the θ terms, whose product with ρ is finite, are dropped; where a superformula term
+    vanishes (cos or sin of m t / 4 is 0) its share and derivatives are 0. The derivatives may be inf or nan
+    where the surface has a cusp (exponents below 1) or overflows: callers check.
+
+    Shapes: points (..., 3), params (10,) or (..., 10) -> R (...), dR/dP (..., 3), dR/dparams (..., 10)
+    """
+    P = np.asarray(points, dtype=np.float64)
+    p = _split(params)
+    m, n1, n2, n3, M, N1, N2, N3, a, b = p
+    x, y, z = P[..., 0], P[..., 1], P[..., 2]
+    rho = np.hypot(x, y)
+    theta = np.arctan2(y, x)
+    L1, dL1dt, dL1 = _log_superformula_grad(theta, m, n1, n2, n3, a, b)
+    r1 = np.exp(L1)
+    phi = np.arctan2(z * r1, rho)
+    L2, dL2dphi, dL2 = _log_superformula_grad(phi, M, N1, N2, N3, a, b)
+    r2 = np.exp(L2)
+    R = r2 * np.hypot(r1 * np.cos(phi), np.sin(phi))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        P2 = np.maximum(rho * rho + z * z, 1e-300)
+        w = z * r1
+        D = np.maximum(rho * rho + w * w, 1e-300)
+        # d log R = alpha dphi + (rho^2 / (r1 |P|^2)) dr1 + d log r2 / d params2, with
+        # dphi = (rho dw - w drho) / D, dw = r1 dz + z dr1, H^2 = r1^2 |P|^2 / D
+        alpha = dL2dphi + z * rho * (1.0 / r1 - r1) / P2
+        beta = alpha * rho * z / D + rho * rho / (r1 * P2)  # d log R / d r1
+        d_rho = -alpha * w / D
+        d_theta = beta * r1 * dL1dt
+        inv_rho = np.where(rho > 0, 1.0 / rho, 0.0)
+        gx = d_rho * x * inv_rho - d_theta * y * inv_rho * inv_rho
+        gy = d_rho * y * inv_rho + d_theta * x * inv_rho * inv_rho
+        gz = alpha * rho * r1 / D
+        grad = R[..., None] * np.stack([gx, gy, gz], -1)
+        b1 = (beta * r1)[..., None] * dL1  # through r1: m, n1, n2, n3, a, b
+        dpar = np.stack(np.broadcast_arrays(b1[..., 0], b1[..., 1], b1[..., 2], b1[..., 3], dL2[..., 0],
+                                            dL2[..., 1], dL2[..., 2], dL2[..., 3], b1[..., 4] + dL2[..., 4],
+                                            b1[..., 5] + dL2[..., 5]), -1) * R[..., None]
+    return R, grad, dpar
 
 
 def _norm(P):

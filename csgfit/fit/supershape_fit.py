@@ -230,6 +230,9 @@ def refine(points, start: Start, *, f_scale: float, max_nfev: int | None = None,
         return _batched_residual(p, *unpack(x[None]))[0]
 
     def jac(x):
+        J = _residual_jacobian(p, unpack, x)
+        if J is not None:
+            return J
         # forward differences of all parameters in one batched evaluation (one numpy pass, not n)
         h = 1e-7 * np.maximum(1.0, np.abs(x))
         step = np.where(x + h > hi, -h, h)
@@ -341,6 +344,49 @@ def _batched_residual(points, t, R, s, shape):
     nq = np.maximum(np.linalg.norm(q, axis=2), 1e-12)
     rq = ss.surface_radius(q, shape[:, None, :])
     return np.linalg.norm(d, axis=2) * (1.0 - rq / nq)
+
+
+#: Relative step of the central differences of a parametrization's pose and shape (``unpack``, a few 3 x 3
+#: matrices): their error, ~1e-10 relative, is far below the forward differences of the residuals it replaced.
+_UNPACK_STEP = 1e-5
+
+
+def _residual_jacobian(points, unpack, x):
+    """d residual / d x of :func:`_batched_residual` at one parameter vector, (N, n): the residual's exact
+    derivatives in the posed shape (:func:`regpn.supershape.surface_radius_grad`) chained with central
+    differences of ``unpack`` (translation, rotation, scale and shape are smooth functions of x). One pass over
+    the points instead of n + 1; None where a derivative is not finite (a cusp, an overflow), and the caller
+    falls back to differencing the residuals.
+
+    ``r = |d| (1 - R(q) / |q|)`` with ``d = p - t``, ``q = (d Rm) / s``; a change of x moves t, Rm, s and the
+    shape: ``dq = (-dt Rm + d dRm) / s - q ds / s``.
+    """
+    n = len(x)
+    h = _UNPACK_STEP * np.maximum(1.0, np.abs(x))
+    X = np.vstack([x[None], x[None] + np.diag(h), x[None] - np.diag(h)])
+    T, Rm, S, SH = unpack(X)
+    t, rm, sc, shape = T[0], Rm[0], S[0], SH[0]
+    w = 0.5 / h
+
+    def diff(A):
+        return (A[1:n + 1] - A[n + 1:]) * w.reshape((-1,) + (1,) * (A.ndim - 1))
+    dt, drm, ds, dshape = diff(T), diff(Rm), diff(S), diff(SH)
+    d = points - t
+    q = (d @ rm) / sc
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        nd = np.linalg.norm(d, axis=1)
+        nq = np.maximum(np.linalg.norm(q, axis=1), 1e-12)
+        R, gq, gp = ss.surface_radius_grad(q, shape)
+        ratio = R / nq
+        dr_dd = d * ((1.0 - ratio) / np.maximum(nd, 1e-300))[:, None]  # through |d|
+        dr_dq = -(nd / nq)[:, None] * (gq - (ratio / nq)[:, None] * q)
+        dr_dsh = -(nd / nq)[:, None] * gp
+        J = -(dr_dd @ dt.T)
+        J += dr_dq @ (-(dt @ rm) / sc).T
+        J += (d[:, :, None] * dr_dq[:, None, :]).reshape(len(d), 9) @ (drm / sc[None, None, :]).reshape(n, 9).T
+        J -= (dr_dq * q) @ (ds / sc).T
+        J += dr_dsh @ dshape.T
+    return J if np.all(np.isfinite(J)) else None
 
 
 def _cylinder_start(points, axis, source: str) -> Start:

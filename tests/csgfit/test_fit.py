@@ -161,3 +161,24 @@ def test_fit_weights_setting_is_honoured(tmp_path):
     with pytest.raises(ConfigError, match="bad.pt: not a readable torch checkpoint") as info:
         load_regressor(str(bad))
     assert str(info.value).count("bad.pt") == 1 and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["supershape", "box", "cylinder", "sphere"])
+def test_refinement_jacobian_matches_differences_of_the_residuals(kind):
+    """The refinement's Jacobian (exact derivatives chained through the parametrization) against central
+    differences of the batched residual, for every kind's parametrization, at a pose away from the start."""
+    from csgfit.fit.supershape_fit import Start, _batched_residual, _parametrize, _residual_jacobian
+
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(200, 3)) * [1.0, 0.7, 0.4] + 0.1
+    shape = np.array([6, 3, 8, 8, 4, 20, 20, 20, 1, 1.0]) if kind == "supershape" else TEMPLATES[kind]
+    start = Start(kind, np.array(shape, float), Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(),
+                  np.array([0.05, -0.1, 0.02]), np.array([1.1, 0.8, 0.5]), "t")
+    x0, _, _, unpack = _parametrize(start)
+    x = x0 + 0.05 * rng.normal(size=len(x0))
+    J = _residual_jacobian(P, unpack, x)
+    h = 1e-6 * np.maximum(1.0, np.abs(x))
+    fd = ((_batched_residual(P, *unpack(x[None] + np.diag(h))) - _batched_residual(P, *unpack(x[None] - np.diag(h))))
+          / (2 * h[:, None])).T
+    assert J.shape == (len(P), len(x0))
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())

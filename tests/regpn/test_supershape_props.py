@@ -161,3 +161,38 @@ def test_params_dataclass_roundtrip():
     np.testing.assert_allclose(ss.sample_surface(sp, 10, 0), ss.sample_surface(CUBE, 10, 0))
     with pytest.raises(ParameterError):
         SupershapeParams(4, -2, 2, 2, 4, 2, 2, 2)
+
+
+def test_surface_radius_grad_matches_central_differences():
+    """The exact derivatives of R(P) (the fits' Jacobian) against central differences, on shapes whose radius
+    stays moderate (where differences are accurate): every parameter but m and M, and the three coordinates;
+    R itself is surface_radius's array."""
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        ex = np.exp(rng.uniform(np.log(1.2), np.log(60.0), 6))
+        ex[0], ex[3] = rng.uniform(1.0, 8.0, 2)  # n1, N1: radius within ~2^(n2 / 2 n1)
+        par = np.array([rng.integers(1, 13), *ex[:3], rng.integers(1, 5), *ex[3:], *rng.uniform(0.7, 1.3, 2)])
+        P = rng.normal(size=(64, 3)) * rng.uniform(0.3, 2.0, 3)
+        R, grad, dpar = ss.surface_radius_grad(P, par)
+        assert np.array_equal(R, ss.surface_radius(P, par))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = 1e-6
+            fd = (ss.surface_radius(P + e, par) - ss.surface_radius(P - e, par)) / 2e-6
+            np.testing.assert_allclose(grad[:, k], fd, rtol=1e-4, atol=1e-5 * float(R.max()))
+        for k in (1, 2, 3, 5, 6, 7, 8, 9):
+            e = np.zeros(10)
+            e[k] = 1e-6 * par[k]
+            fd = (ss.surface_radius(P, par + e) - ss.surface_radius(P, par - e)) / (2 * e[k])
+            np.testing.assert_allclose(dpar[:, k], fd, rtol=1e-4, atol=1e-5 * float(R.max()))
+
+
+def test_surface_radius_grad_on_the_axis_and_at_term_zeros():
+    """On the z axis and where cos / sin of m t / 4 vanish (a cube's faces) the derivatives stay finite."""
+    P = np.array([[0.0, 0.0, 0.7], [0.0, 0.0, -0.3], [0.5, 0.0, 0.0], [0.0, 0.5, 0.1], [0.3, 0.3, 0.0]])
+    R, grad, dpar = ss.surface_radius_grad(P, CUBE)
+    assert np.all(np.isfinite(grad)) and np.all(np.isfinite(dpar))
+    np.testing.assert_allclose(R, ss.surface_radius(P, CUBE))
+    # on the axis of a sphere R = 1 everywhere: no gradient
+    _, g, _ = ss.surface_radius_grad(P, SPHERE)
+    np.testing.assert_allclose(g, 0.0, atol=1e-12)
