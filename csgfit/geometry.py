@@ -5,11 +5,14 @@ Meshes are a ``trimesh.Trimesh`` or a ``(vertices (V, 3), faces (F, 3))`` pair.
 """
 from __future__ import annotations
 
+import hashlib
+import weakref
+
 import numpy as np
 
 __all__ = ["orthonormal_basis", "frame_from_axis", "frame_from_two", "rotation_to_axis", "smallest_eigvec",
            "axis_from_normals", "circle_fit", "sphere_fit", "sample_surface", "raycasting_scene",
-           "surface_distance"]
+           "surface_distance", "content_key", "memo_on_mesh"]
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -161,14 +164,52 @@ def raycasting_scene(mesh):
 def surface_distance(mesh_or_scene, points: np.ndarray) -> np.ndarray:
     """Unsigned distance of each point to the mesh's surface (exact, open3d).
 
+    A ``trimesh.Trimesh`` keeps the distances of its latest points (:func:`memo_on_mesh`): a fit asks for those
+    of its final mesh and the scan three times (the snap check, the guard, the coverage).
+
     Shapes:
         points (N, 3) -> (N,) float64
     """
-    import open3d as o3d
+    query = np.ascontiguousarray(np.asarray(points)[:, :3], np.float32)
 
-    scene = mesh_or_scene if hasattr(mesh_or_scene, "compute_distance") else raycasting_scene(mesh_or_scene)
-    query = o3d.core.Tensor(np.ascontiguousarray(np.asarray(points)[:, :3], np.float32))
-    return scene.compute_distance(query).numpy().astype(np.float64)
+    def compute():
+        import open3d as o3d
+
+        scene = mesh_or_scene if hasattr(mesh_or_scene, "compute_distance") else raycasting_scene(mesh_or_scene)
+        return scene.compute_distance(o3d.core.Tensor(query)).numpy().astype(np.float64)
+
+    if hasattr(mesh_or_scene, "compute_distance") or isinstance(mesh_or_scene, tuple):
+        return compute()
+    return memo_on_mesh(mesh_or_scene, ("surface_distance", content_key(query)), compute).copy()
+
+
+def content_key(a) -> bytes:
+    """A digest of an array's dtype, shape and bytes (cache keys by content, not identity)."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.view(np.uint8).reshape(-1))
+    return h.digest()
+
+
+_MESH_MEMO: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def memo_on_mesh(mesh, key, compute):
+    """``compute()`` remembered for ``(mesh, key)`` while the mesh object lives and its vertices and faces keep
+    their contents (checked by digest on every call, so a mesh changed in place is computed again); one value per
+    ``key[0]`` (the latest). A mesh that cannot be weakly referenced is not remembered."""
+    try:
+        slots = _MESH_MEMO.setdefault(mesh, {})
+    except TypeError:
+        return compute()
+    full = (content_key(mesh.vertices), content_key(mesh.faces), *key[1:])
+    hit = slots.get(key[0])
+    if hit is not None and hit[0] == full:
+        return hit[1]
+    value = compute()
+    slots[key[0]] = (full, value)
+    return value
 
 
 def _vertices_faces(mesh) -> tuple[np.ndarray, np.ndarray]:

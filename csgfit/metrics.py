@@ -203,7 +203,11 @@ def coverage(points, mesh, frac: float = TAU_FRAC, diag: float | None = None) ->
     P = np.asarray(points, np.float64)[:, :3]
     if diag is None:
         diag = float(np.linalg.norm(P.max(0) - P.min(0)))
-    return float(np.mean(geometry.surface_distance(load_mesh(mesh), P) <= frac * diag))
+    import trimesh
+
+    # merging duplicate vertices (load_mesh) moves no triangle: a Trimesh is measured as it is
+    surface = mesh if isinstance(mesh, trimesh.Trimesh) else load_mesh(mesh)
+    return float(np.mean(geometry.surface_distance(surface, P) <= frac * diag))
 
 
 def evaluate_prediction(gt_mesh_or_points, pr_mesh, *, score_iou: bool, points=None, n: int = N_SAMPLES) -> dict:

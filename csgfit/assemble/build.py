@@ -239,7 +239,7 @@ def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tu
     if len(F) == 0:
         return float("inf"), float("inf"), 0.0
     P = np.asarray(points, np.float32)
-    d1 = surface_distance((V, F), P)
+    d1 = surface_distance(mesh if hasattr(mesh, "faces") else (V, F), P)
     S, Sn, _ = sample_surface((V, F), n, seed)
     share = 1.0
     if seen is not None:

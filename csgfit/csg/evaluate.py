@@ -102,10 +102,16 @@ def manifold_to_trimesh(solid):
 def is_solid(mesh) -> bool:
     """A non-empty closed, consistently wound 2-manifold with positive volume, also after merging coincident
     vertices (as every mesh reader and evaluator does), that manifold3d accepts. The one test of "valid solid"."""
-    from regpn.supershape import to_manifold
+    from ..geometry import memo_on_mesh
 
     if mesh is None or len(mesh.faces) == 0:
         return False
+    return bool(memo_on_mesh(mesh, ("is_solid",), lambda: _is_solid(mesh)))  # a fit asks twice of its final mesh
+
+
+def _is_solid(mesh) -> bool:
+    from regpn.supershape import to_manifold
+
     merged = mesh.copy()
     merged.merge_vertices()
     if not (merged.is_watertight and merged.is_winding_consistent and merged.volume > 0):
