@@ -12,7 +12,7 @@ import numpy as np
 
 __all__ = ["orthonormal_basis", "frame_from_axis", "frame_from_two", "rotation_to_axis", "smallest_eigvec",
            "axis_from_normals", "circle_fit", "sphere_fit", "sample_surface", "raycasting_scene",
-           "surface_distance", "content_key", "memo_on_mesh"]
+           "surface_distance", "content_key", "memo_on_mesh", "kdtree"]
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -193,6 +193,25 @@ def content_key(a) -> bytes:
 
 
 _MESH_MEMO: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_KDTREES: dict = {}
+_KDTREES_KEPT = 4
+
+
+def kdtree(points):
+    """A ``scipy.spatial.cKDTree`` of the points, the same object for the same contents while it is among the
+    last few asked for: a fit measures its scan against every mesh it checks (7 a fit, ~10 ms a tree of 20,000
+    points). Do not change the points of a tree from here (cKDTree keeps them)."""
+    from scipy.spatial import cKDTree
+
+    P = np.ascontiguousarray(points)
+    key = content_key(P)
+    tree = _KDTREES.pop(key, None)
+    if tree is None:
+        tree = cKDTree(P)
+        while len(_KDTREES) >= _KDTREES_KEPT:
+            _KDTREES.pop(next(iter(_KDTREES)))
+    _KDTREES[key] = tree  # most recent last
+    return tree
 
 
 def memo_on_mesh(mesh, key, compute):

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 from pipelines.schema import defaults
 
 from ..csg.evaluate import is_solid
-from ..geometry import frame_from_axis, sample_surface, surface_distance
+from ..geometry import frame_from_axis, kdtree, sample_surface, surface_distance
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
 from .holes import bore_joins, hole_wall, plane_holes
@@ -247,7 +247,7 @@ def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tu
         share = float(faced.mean())
         if faced.any():
             S = S[faced]
-    d2, _ = cKDTree(P).query(S)
+    d2, _ = kdtree(P).query(S)
     return float(np.mean(d1)), float(np.mean(d2)), share
 
 

@@ -222,9 +222,9 @@ def csgfit_version() -> str:
 def _validator():
     import jsonschema
 
-    schema = load_schema()
-    jsonschema.Draft202012Validator.check_schema(schema)
-    return jsonschema.Draft202012Validator(schema)
+    # the shipped schema's own validity against the draft's meta-schema is a test (tests/csgfit/test_csg_tree.py),
+    # not a cost of every process that writes a tree (0.05 s)
+    return jsonschema.Draft202012Validator(load_schema())
 
 
 def _input_dict(inp: Any) -> dict[str, Any]:

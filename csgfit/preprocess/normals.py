@@ -186,6 +186,10 @@ def _sharpen_normals(points: np.ndarray, normals: np.ndarray, neighbours: np.nda
         offsets = points[nb] - points[start:start + _CHUNK, None, :]
         cand = normals[nb[:, cols]]
         resid = np.einsum("nci,nmi->ncm", cand, offsets)
-        best = np.argmax(np.exp(-(resid / tau) ** 2).sum(axis=2), axis=1)  # ties -> the point's own
+        resid /= tau  # in place, the same values as exp(-(resid / tau) ** 2) without four temporaries
+        np.square(resid, out=resid)
+        np.negative(resid, out=resid)
+        np.exp(resid, out=resid)
+        best = np.argmax(resid.sum(axis=2), axis=1)  # ties -> the point's own
         out[start:start + _CHUNK] = cand[np.arange(len(nb)), best]
     return out

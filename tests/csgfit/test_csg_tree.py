@@ -120,6 +120,13 @@ def _write(bracket, path: Path, **extra) -> Path:
                            pipeline={"name": "default", "config": {"fit": {"refine_steps": 60}}}, seed=7, **extra)
 
 
+def test_shipped_schema_is_a_valid_draft_2020_12_schema():
+    """Writers and readers build their validator without this check (a cost of every process): it is here."""
+    import jsonschema
+
+    jsonschema.Draft202012Validator.check_schema(load_schema())
+
+
 def test_tree_json_round_trip(bracket, tmp_path):
     import jsonschema
 
