@@ -29,8 +29,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, commit_id, relative_paths, write_result  # noqa: E402
 
-IMPORTS = ("import open3d, scipy.optimize, scipy.spatial, trimesh, manifold3d; "
-           "import csgfit.cli, csgfit.api, csgfit.stages")
+IMPORTS = ("import csgfit; import open3d, scipy.optimize, scipy.spatial, trimesh, manifold3d; "
+           "import csgfit.cli, csgfit.api, csgfit.stages")  # csgfit first, as in the CLI (csgfit._open3d_import)
 
 
 def _cli() -> list[str]:
