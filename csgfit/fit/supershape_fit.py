@@ -226,11 +226,15 @@ def refine(points, start: Start, *, f_scale: float, max_nfev: int | None = None,
     x0, lo, hi, unpack = _parametrize(start, exponent_max)
     budget = max_nfev or {"box": 60, "cylinder": 60, "sphere": 30}.get(start.kind, 200)
 
+    last: dict = {}  # the Jacobian comes with the residual: trf asks for it at the x it evaluated last
+
     def fun(x):
-        return _batched_residual(p, *unpack(x[None]))[0]
+        r, last["J"] = _residual_and_jacobian(p, unpack, x)
+        last["x"] = x.copy()
+        return r
 
     def jac(x):
-        J = _residual_jacobian(p, unpack, x)
+        J = last.get("J") if np.array_equal(last.get("x"), x) else _residual_and_jacobian(p, unpack, x)[1]
         if J is not None:
             return J
         # forward differences of all parameters in one batched evaluation (one numpy pass, not n)
@@ -351,12 +355,12 @@ def _batched_residual(points, t, R, s, shape):
 _UNPACK_STEP = 1e-5
 
 
-def _residual_jacobian(points, unpack, x):
-    """d residual / d x of :func:`_batched_residual` at one parameter vector, (N, n): the residual's exact
-    derivatives in the posed shape (:func:`regpn.supershape.surface_radius_grad`) chained with central
-    differences of ``unpack`` (translation, rotation, scale and shape are smooth functions of x). One pass over
-    the points instead of n + 1; None where a derivative is not finite (a cusp, an overflow), and the caller
-    falls back to differencing the residuals.
+def _residual_and_jacobian(points, unpack, x):
+    """The residual of :func:`_batched_residual` at one parameter vector, (N,), and d residual / d x, (N, n):
+    the residual's exact derivatives in the posed shape (:func:`regpn.supershape.surface_radius_grad`) chained
+    with central differences of ``unpack`` (translation, rotation, scale and shape are smooth functions of x).
+    One pass over the points instead of n + 1; the Jacobian is None where a derivative is not finite (a cusp, an
+    overflow), and the caller falls back to differencing the residuals.
 
     ``r = |d| (1 - R(q) / |q|)`` with ``d = p - t``, ``q = (d Rm) / s``; a change of x moves t, Rm, s and the
     shape: ``dq = (-dt Rm + d dRm) / s - q ds / s``.
@@ -365,18 +369,21 @@ def _residual_jacobian(points, unpack, x):
     h = _UNPACK_STEP * np.maximum(1.0, np.abs(x))
     X = np.vstack([x[None], x[None] + np.diag(h), x[None] - np.diag(h)])
     T, Rm, S, SH = unpack(X)
-    t, rm, sc, shape = T[0], Rm[0], S[0], SH[0]
+    rm, sc, shape = Rm[0], S[0], SH[0]
     w = 0.5 / h
 
     def diff(A):
         return (A[1:n + 1] - A[n + 1:]) * w.reshape((-1,) + (1,) * (A.ndim - 1))
     dt, drm, ds, dshape = diff(T), diff(Rm), diff(S), diff(SH)
-    d = points - t
-    q = (d @ rm) / sc
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        nd = np.linalg.norm(d, axis=1)
+        # the residual with _batched_residual's arithmetic (the same bits)
+        d3 = points[None, :, :] - T[:1, None, :]
+        q = (np.einsum("bnj,bjk->bnk", d3, Rm[:1]) / S[:1, None, :])[0]
+        d = d3[0]
         nq = np.maximum(np.linalg.norm(q, axis=1), 1e-12)
+        nd = np.linalg.norm(d, axis=1)
         R, gq, gp = ss.surface_radius_grad(q, shape)
+        r = nd * (1.0 - R / nq)
         ratio = R / nq
         dr_dd = d * ((1.0 - ratio) / np.maximum(nd, 1e-300))[:, None]  # through |d|
         dr_dq = -(nd / nq)[:, None] * (gq - (ratio / nq)[:, None] * q)
@@ -386,7 +393,7 @@ def _residual_jacobian(points, unpack, x):
         J += (d[:, :, None] * dr_dq[:, None, :]).reshape(len(d), 9) @ (drm / sc[None, None, :]).reshape(n, 9).T
         J -= (dr_dq * q) @ (ds / sc).T
         J += dr_dsh @ dshape.T
-    return J if np.all(np.isfinite(J)) else None
+    return r, (J if np.all(np.isfinite(J)) else None)
 
 
 def _cylinder_start(points, axis, source: str) -> Start:

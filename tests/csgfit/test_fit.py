@@ -167,7 +167,7 @@ def test_fit_weights_setting_is_honoured(tmp_path):
 def test_refinement_jacobian_matches_differences_of_the_residuals(kind):
     """The refinement's Jacobian (exact derivatives chained through the parametrization) against central
     differences of the batched residual, for every kind's parametrization, at a pose away from the start."""
-    from csgfit.fit.supershape_fit import Start, _batched_residual, _parametrize, _residual_jacobian
+    from csgfit.fit.supershape_fit import Start, _batched_residual, _parametrize, _residual_and_jacobian
 
     rng = np.random.default_rng(3)
     P = rng.normal(size=(200, 3)) * [1.0, 0.7, 0.4] + 0.1
@@ -176,7 +176,8 @@ def test_refinement_jacobian_matches_differences_of_the_residuals(kind):
                   np.array([0.05, -0.1, 0.02]), np.array([1.1, 0.8, 0.5]), "t")
     x0, _, _, unpack = _parametrize(start)
     x = x0 + 0.05 * rng.normal(size=len(x0))
-    J = _residual_jacobian(P, unpack, x)
+    r, J = _residual_and_jacobian(P, unpack, x)
+    np.testing.assert_array_equal(r, _batched_residual(P, *unpack(x[None]))[0])  # the same bits as fun's
     h = 1e-6 * np.maximum(1.0, np.abs(x))
     fd = ((_batched_residual(P, *unpack(x[None] + np.diag(h))) - _batched_residual(P, *unpack(x[None] - np.diag(h))))
           / (2 * h[:, None])).T
