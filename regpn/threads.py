@@ -8,9 +8,18 @@ nothing else in the code sets a thread count, and no module keeps one in a globa
 from __future__ import annotations
 
 import contextlib
+from contextvars import ContextVar
 from typing import Iterator
 
-__all__ = ["thread_limit", "hold_thread_limit"]
+__all__ = ["thread_limit", "hold_thread_limit", "budget"]
+
+_BUDGET: ContextVar[int] = ContextVar("regpn_thread_budget", default=1)
+
+
+def budget() -> int:
+    """The count of the innermost :func:`thread_limit` around the caller (1 outside any), for the calls that take a
+    thread count as an argument (scipy's ``cKDTree.query(workers=...)``; their results do not depend on it)."""
+    return _BUDGET.get()
 
 
 @contextlib.contextmanager
@@ -33,6 +42,7 @@ def thread_limit(n: int | None, *, blas: bool = True, openmp: bool = True, torch
     if n < 1:
         raise ValueError(f"thread count must be >= 1, got {n}")
     with contextlib.ExitStack() as stack:
+        stack.callback(_BUDGET.reset, _BUDGET.set(n))
         apis = [api for api, on in (("blas", blas), ("openmp", openmp)) if on]
         if apis:
             from threadpoolctl import threadpool_limits

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipelines.schema import defaults
+from regpn.threads import budget
 
 from ..csg.evaluate import is_solid
 from ..geometry import frame_from_axis, kdtree, sample_surface, surface_distance
@@ -247,7 +248,7 @@ def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tu
         share = float(faced.mean())
         if faced.any():
             S = S[faced]
-    d2, _ = kdtree(P).query(S)
+    d2, _ = kdtree(P).query(S, workers=budget())
     return float(np.mean(d1)), float(np.mean(d2)), share
 
 
@@ -462,7 +463,7 @@ def _leaf_stats(prim, points, diag, kd=None):
     near = np.abs(d) <= tol
     rmse = float(np.sqrt(np.mean(d[near] ** 2))) if near.any() else 0.0
     verts, _ = prim.to_mesh(32, 16)
-    dist, _ = (kd if kd is not None else cKDTree(points)).query(verts)
+    dist, _ = (kd if kd is not None else cKDTree(points)).query(verts, workers=budget())
     coverage = float(np.mean(dist <= tol))
     return FitStats(points=int(near.sum()), rmse=rmse, coverage=coverage)
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from regpn.threads import budget
+
 from .solids import box_candidate, merge_offsets, open_cavity
 from .surfaces import ALIGN_COS
 
@@ -36,7 +38,7 @@ def cell_boxes(P, Nn, planes, F, fi, tol, margin, max_cells: int = 40000, max_bo
         return []
     mids = [0.5 * (o[:-1] + o[1:]) for o in offs]
     grid = np.stack(np.meshgrid(*mids, indexing="ij"), -1).reshape(-1, 3)
-    _, idx = cKDTree(P).query(grid @ F.T, k=5)
+    _, idx = cKDTree(P).query(grid @ F.T, k=5, workers=budget())
     d = np.einsum("ckj,ckj->ck", P[idx] - (grid @ F.T)[:, None, :], Nn[idx])
     solid = (np.sum(np.sign(d), axis=1) > 0).reshape(shape)
     out = []

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from regpn.threads import budget
+
 __all__ = ["LabelledSamples", "labelled_samples", "base_epsilon"]
 
 
@@ -94,6 +96,6 @@ def _local_gaps(P, Nn, sel, tree, radius, noise):
 
 def _normal_vote(X, P, Nn, tree, k=5):
     """Inside where most of the k nearest scan points see X behind their surface ((q - x) . n > 0)."""
-    _, idx = tree.query(X, k=k)
+    _, idx = tree.query(X, k=k, workers=budget())
     d = np.einsum("skj,skj->sk", P[idx] - X[:, None, :], Nn[idx])
     return np.sum(np.sign(d), axis=1) > 0

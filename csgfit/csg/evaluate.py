@@ -93,10 +93,20 @@ def manifold_to_trimesh(solid):
     """
     import trimesh
 
+    from ..geometry import memo_on_mesh
+
     mesh = solid.to_mesh64()
     verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3].reshape(-1, 3)
     faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
-    return trimesh.Trimesh(vertices=verts, faces=faces, process=False)
+    out = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
+    if len(faces) and solid.volume() > 0:
+        # manifold3d's output is a closed, consistently wound 2-manifold; when merging coincident vertices (as
+        # readers do) merges none, it is what is_solid accepts: tell is_solid so (9 ms instead of 56 ms)
+        merged = out.copy()
+        merged.merge_vertices()
+        if len(merged.vertices) == len(out.vertices):
+            memo_on_mesh(out, ("is_solid",), lambda: True)
+    return out
 
 
 def is_solid(mesh) -> bool:

@@ -11,6 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pipelines.schema import defaults
+from regpn.threads import budget
 
 from csgfit.exceptions import InvalidCloudError
 from csgfit.validation import check_cloud
@@ -144,7 +145,7 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
 
     k = int(min(max(normal_k, 4), len(pts) - 1))
     tree = cKDTree(pts)
-    dist, nbr = tree.query(pts, k=k + 1)
+    dist, nbr = tree.query(pts, k=k + 1, workers=budget())
     pca_normals, rms = local_planes(pts, nbr)
     estimated = nrm is None
     spacing = float(np.median(dist[:, 1]))

@@ -14,6 +14,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from regpn.threads import budget
+
 __all__ = ["local_planes", "estimate_normals", "orient_outward", "inward_patches"]
 
 _NORMAL_K_PER_NOISE = 68.0  # k giving a ~3 degree PCA normal error: 2 sqrt(pi) sigma / (spacing k) = tan 3 deg
@@ -55,7 +57,7 @@ def estimate_normals(points: np.ndarray, tree: cKDTree, pca_normals: np.ndarray,
                  len(points) - 1))
     nbr, normals = neighbours, pca_normals
     if kn > k:
-        nbr = tree.query(points, k=kn + 1)[1]
+        nbr = tree.query(points, k=kn + 1, workers=budget())[1]
         normals = local_planes(points, nbr)[0]
     sharp = _sharpen_normals(points, normals, nbr, max(2.0 * noise, 0.1 * spacing))
     return orient_outward(points, sharp, neighbours, noise=noise)
@@ -134,7 +136,7 @@ def inward_patches(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, 
     for direction in (1.0, -1.0):
         d = direction * normals[starts]
         samples = points[starts, None, :] + steps[None, :, None] * d[:, None, :]
-        dist, nearest = tree.query(samples.reshape(-1, 3), k=1, distance_upper_bound=r)
+        dist, nearest = tree.query(samples.reshape(-1, 3), k=1, distance_upper_bound=r, workers=budget())
         nearest = np.minimum(nearest, len(points) - 1).reshape(samples.shape[:2])
         hit = np.isfinite(dist).reshape(samples.shape[:2]) & np.all((samples >= lo) & (samples <= hi), axis=2)
         # near the start, the point's own surface and faces the ray runs along (at an edge) are no crossing;

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from regpn.threads import budget
+
 __all__ = ["dbscan_clusters", "knn_spacing", "default_cluster_eps"]
 
 # A point's 8th neighbour sits about 1.6 sample spacings away on a uniformly sampled surface; 3x that links
@@ -64,7 +66,7 @@ def knn_spacing(points, k: int = 8) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         return np.zeros(0)
-    dist, _ = cKDTree(pts).query(pts, k=k + 1)
+    dist, _ = cKDTree(pts).query(pts, k=k + 1, workers=budget())
     return np.asarray(dist)[:, -1] if k >= 1 else np.zeros(len(pts))
 
 

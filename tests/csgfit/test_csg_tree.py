@@ -94,6 +94,24 @@ def test_empty_result_is_valid_and_handled():
 
 
 # ------------------------------------------------------------------ inside tests
+def test_evaluated_mesh_is_solid_by_the_full_test_too(bracket, tmp_path):
+    """mesh_of tells is_solid that manifold3d's output is a solid when merging its vertices merges none: the full
+    test agrees, on the bracket, on two boxes touching along a face (coincident vertices, the case a reader's merge
+    breaks) and after the mesh changed in place (the shortcut is dropped)."""
+    from csgfit.csg.evaluate import _is_solid, is_solid
+
+    touching = CSGTree.union(_box([0, 0, 0], [2, 2, 2]), _box([2.0, 0, 0], [2, 2, 2]))
+    for tree in (bracket, touching):
+        m = mesh_of(tree)
+        assert is_solid(m) == _is_solid(m)
+    m = mesh_of(bracket)
+    assert is_solid(m)
+    f = np.array(m.faces)
+    f[0] = f[0, ::-1]
+    m.faces = f  # one face turned over: no longer consistently wound
+    assert is_solid(m) == _is_solid(m) is False
+
+
 def test_contains_agrees_with_manifold_mesh(bracket):
     import open3d as o3d
 
