@@ -158,3 +158,21 @@ def test_queries_restore_thread_count():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_thread_budget_follows_the_innermost_limit():
+    """regpn.threads.budget: 1 outside any thread_limit, the innermost count inside, restored on the way out
+    (also in a worker thread, which starts outside any)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from regpn.threads import budget, thread_limit
+
+    assert budget() == 1
+    with thread_limit(2, blas=False, openmp=False, torch=False):
+        assert budget() == 2
+        with thread_limit(1, blas=False, openmp=False, torch=False):
+            assert budget() == 1
+        assert budget() == 2
+        with ThreadPoolExecutor(1) as pool:
+            assert pool.submit(budget).result() == 1
+    assert budget() == 1
