@@ -28,6 +28,16 @@ def machine_info() -> dict:
         info["torch_threads"] = torch.get_num_threads()
     except ImportError:  # pragma: no cover
         pass
+    # the libraries whose versions move numbers (a new virtual environment changed normal orientation on some scans)
+    from importlib.metadata import PackageNotFoundError, version
+
+    libs = {}
+    for dist in ("numpy", "scipy", "open3d-cpu", "open3d", "trimesh", "manifold3d", "networkx", "scikit-learn"):
+        try:
+            libs[dist] = version(dist)
+        except PackageNotFoundError:
+            pass
+    info["libraries"] = libs
     return info
 
 

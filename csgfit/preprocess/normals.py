@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import breadth_first_order, connected_components, depth_first_order, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from regpn.threads import budget
@@ -96,6 +96,8 @@ def orient_outward(points: np.ndarray, normals: np.ndarray, neighbours: np.ndarr
         for node, r in zip(order[1:].tolist(), rel.tolist()):
             s[node] = s[par[node]] * r
         sign = np.asarray(s)
+        if np.mean(sign[rows] * sign[cols] * agree < -0.5) > _REPAIR_SHARE:  # k-NN edges that disagree clearly
+            sign = _repair_cuts(tree_graph, order[0], rows, cols, agree, sign, float(neighbours.shape[1] - 1))
         piece = normals[order] * sign[order, None]
         if np.einsum("ij,ij->", points[order] - points[order].mean(0), piece) < 0:
             sign[order] *= -1.0
@@ -154,6 +156,94 @@ def inward_patches(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, 
 
 
 # ----------------------------------------------------------------------------------------------- helpers
+#: Rounds of :func:`_repair_cuts` (each flips the one subtree that helps most).
+_REPAIR_ROUNDS = 4
+#: :func:`_repair_cuts` runs when more than this share of the k-NN edges clearly disagree (agreement below -0.5)
+#: with the propagated signs: 0.25 % where the tree found its way (noise, creases), 1.6-7.6 % where one wrong link
+#: flipped a third of the part (InverseCSG 114, 127, 129 through the virtual scanner).
+_REPAIR_SHARE = 0.005
+#: ... and flips a subtree only where the edges leaving it disagree by at least this much on average (not the mixed
+#: evidence of a cage of thin bars: InverseCSG 131 keeps its 4 % inward normals at -0.1, gets 6 % at -0.05; 129's
+#: flipped third needs -0.1).
+_REPAIR_MEAN = -0.1
+
+
+def _repair_cuts(tree_graph, root: int, rows, cols, agree, sign, min_gain: float) -> np.ndarray:
+    """Undo wrong links of the spanning tree: flip the subtree below a tree edge when the k-NN edges that leave
+    it disagree with the propagated signs in sum.
+
+    Propagation trusts one path from the root to every point, so one confidently wrong link (across a thin wall
+    or a crease the agreement test misreads) flips everything below it, a third of a part at a time; the other
+    k-NN edges along that subtree's border, one the tree did not follow, say so. Cutting the tree edge above x
+    and flipping subtree(x) changes the summed agreement ``sum s_i s_j c_ij`` of all k-NN edges by ``-2 S(x)``,
+    with ``S(x)`` the sum over the edges with one end in subtree(x); every ``S(x)`` at once: each edge (u, v)
+    adds its value at u and v and takes it twice at their lowest common ancestor, and ``S`` is the subtree sum of
+    that. Up to :data:`_REPAIR_ROUNDS` times the subtree with the most negative ``S`` (below ``-min_gain``) is
+    flipped. Only the root's connected piece (``root``) is touched.
+
+    Shapes: rows, cols, agree (E,), sign (N,) -> (N,)
+    """
+    order, parent = depth_first_order(tree_graph, root, directed=False, return_predecessors=True)
+    if len(order) < 3:
+        return sign
+    n = len(sign)
+    member = np.zeros(n, bool)
+    member[order] = True
+    keep = member[rows] & member[cols]
+    r, c, a = rows[keep], cols[keep], agree[keep]
+    par = parent.copy()
+    par[root] = root
+    depth = np.zeros(n, np.int64)
+    pos = np.empty(n, np.int64)
+    pos[order] = np.arange(len(order))
+    for node, p in zip(order[1:].tolist(), par[order[1:]].tolist()):  # preorder: parents first
+        depth[node] = depth[p] + 1
+    size = np.ones(n, np.int64)
+    for node, p in zip(order[:0:-1].tolist(), par[order[:0:-1]].tolist()):  # children before parents
+        size[p] += size[node]
+    up = [par]
+    for _ in range(int(depth.max()).bit_length()):
+        up.append(up[-1][up[-1]])
+    lca = _lowest_common_ancestors(r, c, depth, up)
+    children = order[:0:-1].tolist(), par[order[:0:-1]].tolist()
+
+    def crossing(w):
+        """Sum of ``w`` over the edges with one end in each subtree (see above)."""
+        acc = (np.bincount(r, w, n) + np.bincount(c, w, n) - 2.0 * np.bincount(lca, w, n)).tolist()
+        for node, p in zip(*children):  # subtree sums, children before parents
+            acc[p] += acc[node]
+        out = np.asarray(acc)
+        out[root] = 0.0
+        return out
+
+    count = crossing(np.ones(len(r)))
+    sign = sign.copy()
+    for _ in range(_REPAIR_ROUNDS):
+        S = crossing(sign[r] * sign[c] * a)
+        S = np.where(member & (S < _REPAIR_MEAN * count), S, np.inf)
+        x = int(np.argmin(S))
+        if not S[x] < -min_gain:
+            break
+        sign[order[pos[x]:pos[x] + size[x]]] *= -1.0
+    return sign
+
+
+def _lowest_common_ancestors(u, v, depth, up) -> np.ndarray:
+    """Lowest common ancestor of each pair by binary lifting (``up[j]``: the 2^j-th ancestor, the root its own).
+    Shapes: u, v (E,) -> (E,)"""
+    u, v = u.copy(), v.copy()
+    swap = depth[u] < depth[v]
+    u[swap], v[swap] = v[swap], u[swap]
+    diff = depth[u] - depth[v]
+    for j, table in enumerate(up):
+        hop = (diff >> j) & 1 == 1
+        u[hop] = table[u[hop]]
+    for table in reversed(up):
+        step = table[u] != table[v]
+        u[step], v[step] = table[u[step]], table[v[step]]
+    return np.where(u == v, u, up[0][u])
+
+
 def _agreement(points, normals, i, j, noise: float) -> np.ndarray:
     """Orientation agreement ``c`` of point pairs (see :func:`orient_outward`). Shapes: i, j (E,) -> (E,)."""
     d = points[j] - points[i]

@@ -313,3 +313,59 @@ def test_benchmark_two_cuboids_one_cylinder():
     assert counts.get("cylinder") == 1 and not _only(seg, "cylinder").convex  # the drilled hole
     assert 8 <= counts.get("plane", 0) <= 10 and counts.get("free", 0) == 0
     assert (seg.labels >= 0).mean() > 0.99
+
+
+# --------------------------------------------------------------------------------- normal orientation
+def test_repair_cuts_undoes_a_wrongly_flipped_subtree():
+    """A spanning tree whose one wrong link flipped a third of a box's outward normals: the k-NN edges along the
+    flipped region's border disagree, and flipping the subtree below that link brings every sign back."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import depth_first_order, minimum_spanning_tree
+
+    from csgfit.preprocess.normals import _agreement, _repair_cuts
+
+    P, N = _scan(trimesh.creation.box([3.0, 2.0, 1.0]), n=3000, seed=4)
+    nbr = cKDTree(P).query(P, k=13)[1]
+    rows, cols = np.repeat(np.arange(len(P)), 12), nbr[:, 1:].reshape(-1)
+    agree = _agreement(P, N, rows, cols, 0.0)
+    graph = coo_matrix((1.0 - np.minimum(np.abs(agree), 1.0) + 1e-6, (rows, cols)), shape=(len(P),) * 2).tocsr()
+    tree = minimum_spanning_tree(graph.maximum(graph.T))
+    tree = tree.maximum(tree.T)
+    order, parent = depth_first_order(tree, 0, directed=False, return_predecessors=True)
+    size = np.ones(len(P), int)
+    for node in order[:0:-1]:
+        size[parent[node]] += size[node]
+    x = int(np.argmin(np.abs(size - len(P) // 3)))  # the subtree nearest a third of the points
+    pos = int(np.flatnonzero(order == x)[0])
+    sign = np.ones(len(P))
+    sign[order[pos:pos + size[x]]] = -1.0
+    assert 0.25 < np.mean(sign < 0) < 0.4
+    fixed = _repair_cuts(tree, 0, rows, cols, agree, sign, 12.0)
+    assert np.all(fixed == 1.0)
+    # a consistent orientation is left as it is
+    assert np.all(_repair_cuts(tree, 0, rows, cols, agree, np.ones(len(P)), 12.0) == 1.0)
+
+
+def test_scanned_part_whose_spanning_tree_went_wrong_keeps_outward_normals():
+    """InverseCSG 114 through the virtual scanner (six noisy views, as benchmarks/scans.py poses it): down-sampled
+    to 20,000 points, the spanning tree's propagation flipped 39 % of the normals and the noise estimate came out
+    9x too large (0.54 mm for 0.06); repaired: under 2 % inward and the noise within 20 % of the unsampled cloud's."""
+    import zlib
+
+    from csgfit.geometry import raycasting_scene
+    from csgfit.metrics import load_mesh
+    from csgfit.scanner import scanner_preset, virtual_scan
+
+    path = BENCH / "114" / "mesh.off"
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    o3d = pytest.importorskip("open3d")
+    scan = virtual_scan(load_mesh(path), scanner_preset("full_noisy", diag_mm=100.0),
+                        seed=zlib.crc32(b"114") & 0x7FFFFFFF)
+    pre = preprocess(scan.points)
+    full = preprocess(scan.points, config=PreprocessConfig(target_points=0))
+    ans = raycasting_scene(scan.mesh).compute_closest_points(o3d.core.Tensor(pre.points.astype(np.float32)))
+    true = ans["primitive_normals"].numpy().astype(np.float64)
+    assert len(pre.points) < len(scan.points)  # the voxel path
+    assert np.mean(np.einsum("ij,ij->i", pre.normals, true) < 0) < 0.02
+    assert abs(pre.noise_sigma / full.noise_sigma - 1.0) < 0.2
