@@ -15,7 +15,7 @@ import numpy as np
 
 from regpn.threads import thread_limit
 
-from .exceptions import ConfigError, ParameterError
+from .exceptions import ConfigError, FitWarning, ParameterError
 
 __all__ = ["fit_primitives", "CSGFit", "local_origin"]
 
@@ -162,6 +162,7 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
         Invalid ``seed`` or ``threads``.
     """
     import time
+    import warnings
 
     from .csg.serialize import InputSummary
     from .io import read_cloud
@@ -184,11 +185,19 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     with thread_limit(threads, torch=False):
         result = chain.run(ScanInput(points - origin if origin.any() else points, normals), seed=int(seed),
                            progress=progress)
-        out, check, retried = _guarded(chain, result.output, int(seed))
+        guarded = _guarded(chain, result.output, int(seed))
+        out, check, retried, messages, attempts, extra, offered = _best_of_seeds(chain, result.output, guarded,
+                                                                                 int(seed), progress)
+    for message in messages:  # the kept attempt's only
+        warnings.warn(message, FitWarning, stacklevel=2)
     build = out.build
     metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
-    metrics["body"] = _body_metrics(result.output.fits, build.tree)  # what was offered, also when not kept
+    if attempts:
+        metrics["attempts"] = attempts
+    metrics["body"] = _body_metrics(offered, build.tree)  # what was offered, also when not kept
     timings = dict(result.timings)
+    for section, seconds in extra.items():  # the poor fit's other seeds, stage by stage
+        timings[section] = timings.get(section, 0.0) + seconds
     timings["total"] = time.perf_counter() - t0
     file = c.source if isinstance(cloud, (str, os.PathLike)) else None
     tree, mesh = build.tree, build.mesh
@@ -253,6 +262,62 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
     }
 
 
+def retry_seed(seed: int, attempt: int) -> int:
+    """The seed of a poor fit's ``attempt``-th other try (1, 2, ...), derived from the fit's ``seed``."""
+    return int(np.random.SeedSequence([int(seed), int(attempt)]).generate_state(1)[0])
+
+
+def _best_of_seeds(chain, first, guarded, seed: int, progress):
+    """A fit whose verdict is poor or fallback runs segmentation, fit and assembly again with
+    ``output.poor_retries`` other seeds (:func:`retry_seed`; the preprocessing does not depend on the seed), each
+    through :func:`_guarded`; the one nearest the scan by the guard's seen-side distance ``cd_seen`` is kept, a
+    fitted tree before the hull. RANSAC's draws decide which faces are found first, and on some parts that decides
+    the tree: InverseCSG 127 from six clean views measured CD 0.0095 / 0.0080 / 0.0076 / 0.0029 with seeds 0-3, and
+    cd_seen (0.0087 / 0.0072 / 0.0070 / 0.0022) ranks them as the ground truth does. Good and partial fits are
+    returned as they are.
+
+    Returns (Assembled, FitCheck, retried, warning messages, attempts, extra seconds per stage, the fits its
+    fit stage offered); attempts: None, or one ``{"seed", "cd_seen", "verdict"}`` per try with ``"kept"`` on the
+    returned one."""
+    from .stages import Preprocessed
+
+    out, check, retried, messages = guarded
+    output = chain.output
+    if not output.check_against_scan or output.poor_retries <= 0 or check is None:
+        return (*guarded, None, {}, first.fits)
+    v = _verdict_of(out, check, output)
+    if v not in ("poor", "fallback"):
+        return (*guarded, None, {}, first.fits)
+    rank = lambda o, c: (bool(o.build.metrics.get("fallback")), c.fit_cd)  # noqa: E731
+    attempts = [{"seed": seed, "cd_seen": check.fit_cd, "verdict": v}]
+    best, best_i, offered = guarded, 0, first.fits
+    extra: dict = {}
+    n, pre = int(output.poor_retries), Preprocessed(first.pre)
+    for i in range(1, n + 1):
+        s = retry_seed(seed, i)
+        res = chain.run(pre, seed=s, progress=progress, start=1, label=f", seed {s} ({i}/{n})")
+        for section, seconds in res.timings.items():
+            if section != "total":
+                extra[section] = extra.get(section, 0.0) + seconds
+        again = _guarded(chain, res.output, s)
+        attempts.append({"seed": s, "cd_seen": again[1].fit_cd, "verdict": _verdict_of(again[0], again[1], output)})
+        if rank(again[0], again[1]) < rank(best[0], best[1]):
+            best, best_i, offered = again, i, res.output.fits
+    attempts[best_i]["kept"] = True
+    return (*best, attempts, extra, offered)
+
+
+def _verdict_of(out, check, output) -> str:
+    """:func:`csgfit.assemble.guard.verdict` of an assembly (coverage measured as :func:`_metrics` does)."""
+    from .assemble.guard import verdict
+    from .csg.evaluate import is_solid
+    from .metrics import coverage as coverage_of
+
+    mesh = out.build.mesh
+    cov = coverage_of(out.segmentation.points, mesh, frac=output.coverage_frac) if is_solid(mesh) else None
+    return verdict(check, cov, out.build.metrics.get("fallback", False))
+
+
 def _body_metrics(fits, tree) -> dict | None:
     """What decided the part's free-form body (None when none was offered): each offered body (``offered``:
     its points, the winning start, its m, the measured harmonic's m, the body regressor's top m values and
@@ -269,26 +334,24 @@ def _guarded(chain, out, seed: int):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
     convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and
     when that is no better the hull is returned as ``fallback: "convex_hull"`` with a
-    :class:`~csgfit.exceptions.FitWarning`. A tree with a free-form body that puts material where nothing was
+    :class:`~csgfit.exceptions.FitWarning` (the returned messages: the caller warns for the attempt it keeps).
+    A tree with a free-form body that puts material where nothing was
     scanned (:data:`~csgfit.assemble.guard.MAX_EXTRA_FRAC`) is assembled again without the body; the better
     of the two is kept.
 
-    Returns (Assembled, FitCheck or None, retried)."""
-    import warnings
+    Returns (Assembled, FitCheck or None, retried, warning messages)."""
     from dataclasses import replace
 
     from .assemble.build import chamfer_to_scan, hull_tree
     from .assemble.guard import MAX_EXTRA_FRAC, check_fit
     from .csg.evaluate import mesh_of
-    from .exceptions import FitWarning
     from .stages import Fitted
 
     P, N = out.segmentation.points, out.segmentation.normals
     check = check_fit(P, out.build.mesh, seed=seed, normals=N)
     if out.build.metrics.get("fallback"):
-        warnings.warn(f"no valid CSG tree could be built; returned the fallback ({out.build.metrics['fallback']})",
-                      FitWarning, stacklevel=3)
-        return out, check, False
+        return out, check, False, [f"no valid CSG tree could be built; returned the fallback "
+                                   f"({out.build.metrics['fallback']})"]
     def reassembled(fits):
         """The assembly again with only these fits, and its check; (None, None) when it fell back or is wild."""
         _, _, assemble, settings = chain.steps[-1]
@@ -303,13 +366,13 @@ def _guarded(chain, out, seed: int):
         # material where nothing was scanned, with a free-form body in the tree: the tree without the body
         again, check2 = reassembled(f for f in out.fits if f.segment != -1)
         if again is not None and check2.fit_cd < check.fit_cd:
-            return again, check2, True
+            return again, check2, True, []
     if not check.wild:
-        return out, check, False
+        return out, check, False, []
     if out.fits:
         again, check2 = reassembled(())
         if again is not None:
-            return again, check2, True
+            return again, check2, True, []
     res = chain.output.mesh_resolution
     tree = hull_tree(P)
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
@@ -318,6 +381,6 @@ def _guarded(chain, out, seed: int):
     why = (f"explained the scan worse than its convex hull (scan distance {check.fit_cd:.4f} vs "
            f"{check.hull_cd:.4f} of the diagonal)" if check.worse_than_hull else
            f"reached {check.reach:.2f} of the diagonal past the scan")
-    warnings.warn(f"the fitted tree {why}; returned the convex hull instead", FitWarning, stacklevel=3)
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
-    return replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N), bool(out.fits)
+    return (replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N), bool(out.fits),
+            [f"the fitted tree {why}; returned the convex hull instead"])

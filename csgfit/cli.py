@@ -497,6 +497,11 @@ def _summary(fit, seconds, verbose):
                   "-" if cov is None else f"{cov:.3f}", f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)
     console.print(table)
+    tries = m.get("attempts") or []
+    if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
+        kept = next((t for t in tries if t.get("kept")), tries[0])
+        console.print(f"the first fit was {tries[0]['verdict']}: {len(tries)} seeds tried, kept seed {kept['seed']} "
+                      f"(cd {_num(kept['cd_seen'])} against {_num(tries[0]['cd_seen'])})", highlight=False)
     if verbose:
         console.print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in fit.timings.items()))
         console.print(f"tree: {fit.tree.expression()}")

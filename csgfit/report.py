@@ -50,6 +50,7 @@ _METRIC_NOTES = {
     "seen": "share of the fitted surface facing a direction the scan saw",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",
     "retried": "the first assembly was rejected and the tree assembled again",
+    "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict; the returned one is kept",
     "verdict": "good, partial, poor or fallback",
     "snaps": "design-intent snaps kept",
     "design_intent": "every design-intent snap with its cost (- when snapping is off)",
@@ -188,6 +189,11 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     if metrics.get("retried") and not fallback:
         notes.append("the first assembly was rejected; this tree was assembled again without the free clusters' "
                      "supershapes")
+    tries = metrics.get("attempts") or []
+    if tries:
+        kept = next((t for t in tries if t.get("kept")), tries[0])
+        notes.append(f"the first fit was {tries[0].get('verdict')}; {len(tries)} seeds were tried and seed "
+                     f"{kept.get('seed')} kept, the nearest to the scan")
     if metrics.get("valid") is False:
         notes.append("the result is not a valid solid (non-empty, watertight, manifold)")
     cls = verdict if verdict in ("good", "partial", "poor", "fallback") else "poor"

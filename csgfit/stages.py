@@ -29,11 +29,13 @@ _OUT = defaults("output")
 
 @dataclass(frozen=True)
 class OutputConfig:
-    """The pipeline's ``output`` section: mesh grid per primitive, whether and how to check against the scan."""
+    """The pipeline's ``output`` section: mesh grid per primitive, whether and how to check against the scan, how
+    many other seeds a poor fit is tried with."""
 
     mesh_resolution: tuple[int, int] = _OUT["mesh_resolution"]
     check_against_scan: bool = _OUT["check_against_scan"]
     coverage_frac: float = _OUT["coverage_frac"]
+    poor_retries: int = _OUT["poor_retries"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -223,13 +225,20 @@ class Chain:
     steps: tuple
     output: OutputConfig
 
-    def run(self, scan: ScanInput, *, seed: int = 0, progress: Callable | None = None) -> ChainResult:
+    def run(self, scan: ScanInput, *, seed: int = 0, progress: Callable | None = None, start: int = 0,
+            label: str = "") -> ChainResult:
         """Run every stage, timing each; ``progress(section, key, index, total, seconds)`` is called with
-        ``seconds=None`` before a stage and with its duration after it."""
+        ``seconds=None`` before a stage and with its duration after it.
+
+        ``start``: run from that stage on, ``scan`` being what the stage before it returned (a re-run of the later
+        stages with another seed); ``label`` is appended to the key shown to ``progress``."""
         data: Any = scan
         timings: dict = {}
         t0 = time.perf_counter()
         for i, (section, key, fn, settings) in enumerate(self.steps):
+            if i < start:
+                continue
+            key = f"{key}{label}"
             if progress is not None:
                 progress(section, key, i, len(self.steps), None)
             ts = time.perf_counter()

@@ -177,6 +177,9 @@ OUTPUT: dict[str, Param] = {
                              item=_int(64, 8, 2048, "grid count"), length=(2, 2)),
     "check_against_scan": _bool(True, "measure the result against the scan (coverage, cd)"),
     "coverage_frac": _float(0.01, 1e-5, 0.5, "coverage threshold"),
+    "poor_retries": _int(3, 0, 16, "a fit whose verdict is poor or fallback runs segmentation, fit and assembly "
+                         "again with this many other seeds (derived from the seed); the one nearest the scan "
+                         "(cd_seen) is returned; 0: never"),
 }
 
 #: Sections in file order; each staged one maps stage keys to parameters.

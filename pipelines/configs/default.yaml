@@ -60,3 +60,4 @@ output:
   mesh_resolution: [128, 64]   # [n_theta, n_phi] per primitive; n_theta % 8 == 0, n_phi % 4 == 0
   check_against_scan: true     # report coverage and cd of the result against the scan
   coverage_frac: 0.01          # a scan point is covered within 1 % of the diagonal
+  poor_retries: 3              # a poor or fallback fit is tried again with 3 other seeds; the one nearest the scan wins

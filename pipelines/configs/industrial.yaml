@@ -46,3 +46,4 @@ output:
   mesh_resolution: [192, 96]
   check_against_scan: true
   coverage_frac: 0.01
+  poor_retries: 3

@@ -178,3 +178,65 @@ def test_a_closed_box_scanned_in_one_view_is_not_worse_than_the_hull_but_partial
     full = check_fit(full_scan.points, full_scan.mesh, normals=full_normals)
     assert full.seen > 0.99 and verdict(full, 1.0, False) == "good"
     assert full.fit_cd == pytest.approx(check_fit(full_scan.points, full_scan.mesh).fit_cd, rel=0.05)
+
+
+def _shrunk_at_seed_zero(monkeypatch, factor: float = 0.97):
+    """Make the default assembly return its tree shrunk by ``factor`` about its box's centre for seed 0 (a draw
+    that went wrong: worse than the hull) and the real tree for every other seed."""
+    greedy = stages.STAGES["assemble"]["greedy_labelled"]
+
+    def shrunk(data, settings, *, seed, output):
+        out = greedy.run(data, settings, seed=seed, output=output)
+        if seed != 0:
+            return out
+        c = out.build.mesh.bounds.mean(0)
+        tree = out.build.tree.map_primitives(
+            lambda p: replace(p, translation=c + factor * (p.translation - c), scale=p.scale * factor))
+        return replace(out, build=replace(out.build, tree=tree, mesh=tree.to_trimesh()))
+
+    monkeypatch.setitem(stages.STAGES["assemble"], "greedy_labelled", stages.Stage(shrunk, greedy.settings))
+
+
+def test_retry_seeds_are_stable_distinct_and_32_bit():
+    from csgfit.api import retry_seed
+
+    seeds = [retry_seed(0, i) for i in range(1, 4)] + [retry_seed(1, i) for i in range(1, 4)]
+    assert len(set(seeds)) == 6 and all(0 <= s < 2 ** 32 for s in seeds)
+    assert seeds[:3] == [retry_seed(0, i) for i in range(1, 4)]
+
+
+def test_a_fallback_is_tried_with_other_seeds_and_a_fitted_tree_kept(monkeypatch):
+    pts, nrm = scan_scene(make_scene("box", 0), 3000, seed=0)
+    _shrunk_at_seed_zero(monkeypatch)
+    cloud = np.c_[pts, nrm]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = fit_primitives(cloud, seed=0, threads=1)
+    assert not [w for w in caught if issubclass(w.category, FitWarning)]  # the kept try needed no stand-in
+    m = fit.metrics
+    tries = m["attempts"]
+    assert len(tries) == 4 and tries[0]["seed"] == 0 and tries[0]["verdict"] == "fallback"
+    kept = [t for t in tries if t.get("kept")]
+    assert len(kept) == 1 and kept[0]["verdict"] == "good" and not m["fallback"] and m["verdict"] == "good"
+    assert kept[0]["cd_seen"] == min(t["cd_seen"] for t in tries[1:]) == m["cd_seen"]
+    assert fit.timings["assemble"] > 0 and fit.to_json() == fit_primitives(cloud, seed=0, threads=1).to_json()
+    # without retries the same scan falls back to the hull, with its one warning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        once = fit_primitives(cloud, seed=0, threads=1, **{"output.poor_retries": 0})
+    assert [str(w.message) for w in caught if issubclass(w.category, FitWarning)][0].endswith("convex hull instead")
+    assert once.metrics["fallback"] == "convex_hull" and "attempts" not in once.metrics
+
+
+def test_a_poor_fit_keeps_the_try_nearest_the_scan(monkeypatch):
+    import csgfit.assemble.guard as guard
+
+    pts, nrm = scan_scene(make_scene("l_bracket", 0), 3000, seed=0)
+    monkeypatch.setattr(guard, "GOOD_COVERAGE", 1.01)  # every fit is "poor": the retry path on real fits
+    fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
+    tries = fit.metrics["attempts"]
+    assert len(tries) == 4 and all(t["verdict"] == "poor" for t in tries)
+    kept = [t for t in tries if t.get("kept")]
+    assert len(kept) == 1 and kept[0]["cd_seen"] == min(t["cd_seen"] for t in tries) == fit.metrics["cd_seen"]
+    good = fit_primitives(np.c_[pts, nrm], seed=0, threads=1, **{"output.poor_retries": 0})
+    assert "attempts" not in good.metrics and fit.metrics["cd_seen"] <= good.metrics["cd_seen"]
