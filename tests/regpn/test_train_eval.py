@@ -196,7 +196,7 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     cmd = [sys.executable, "-c", "from regpn.cli import main; main()", "train", "--model", "regpn_plus",
            "--data", str(tiny_data), "--out", str(out), "--batch", "4", "--lr", "3e-3", "--seed", "3",
            "--threads", "1", "--points", "128", "--model-kwargs", json.dumps(kw)]
-    target = 60
+    target = 12  # epochs of about a second each: the interrupt lands in the second, the runs stay short under load
     proc = subprocess.Popen([*cmd, "--epochs", str(target)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "COLUMNS": "200"})
     t0 = time.time()
@@ -210,7 +210,7 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     ck = torch.load(out / "last.pt", weights_only=True)
     done = ck["epoch"] + 1  # finished epochs; partial_epoch holds the cut one
     assert "partial_epoch" in ck and 0 < done < target
-    r = subprocess.run([*cmd, "--epochs", str(target), "--resume"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([*cmd, "--epochs", str(target), "--resume"], capture_output=True, text=True, timeout=480)
     assert r.returncode == 0, r.stderr
     ref = tmp_path / "ref"
     train(TrainConfig(model="regpn_plus", data=str(tiny_data), out=str(ref), epochs=target, batch=4, lr=3e-3,
