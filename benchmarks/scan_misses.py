@@ -3,7 +3,7 @@ step of the input ladder each one loses, and what the fit got wrong there.
 
     python benchmarks/scan_misses.py [--scans scans_6053210] [--external external_24d03f5]
                                      [--cli cli_speed_6053210] [--notes benchmarks/scan_misses_notes.yaml]
-                                     [--pictures 8] [--name scan_misses_6053210]
+                                     [--replace scans_X_rerun,...] [--pictures 8] [--name scan_misses_6053210]
 
 Reads committed result files only (benchmarks/results/<name>.json); ``--pictures N`` also draws, from the
 meshes the scan run left in its ``out`` folder, the N models that cost the full_clean and the top4_noisy IoU most
@@ -17,6 +17,9 @@ range) -> ``full_noisy`` (+ range noise, registration error, stray points) -> ``
 underside unseen). A model's loss is attributed to the step with the largest drop; a model already below the goal
 at ``exact`` is a ceiling case (segmentation / assembly of that shape, not the scan). The per-model causes and
 fixes in ``--notes`` were written from the pictures and the fit's trees; the script only joins them in.
+
+``--replace``: results files of the same benchmark whose rows take the place of the same (model, setting) rows of
+``--scans`` (a fit that timed out on a loaded machine, run again alone with the same command restricted to it).
 
 A mean misses its goal by ``gap``; each model's share of it is ``(goal - value) / n`` (CD: ``value - goal``);
 ``k_to_goal`` is the smallest number of the worst models that, each brought to the goal value, meet the goal.
@@ -228,7 +231,8 @@ def pictures(models: dict, table_rows: list[dict], out_root: Path, path: Path, n
 
 
 def markdown(doc: dict) -> str:
-    lines = [f"# Scan benchmark: the goals missed, per model ({doc['scans']} / {doc['external']})", "",
+    reruns = f", timed-out fits from {', '.join(doc['replaced_by'])}" if doc.get("replaced_by") else ""
+    lines = [f"# Scan benchmark: the goals missed, per model ({doc['scans']}{reruns} / {doc['external']})", "",
              "Ladder per model (one pipeline): `exact` = uniform sample + true normals in the model's frame "
              "(external.py clean, the ceiling) -> `uniform_xyz` -> `full_clean` -> `full_noisy` -> `top4_noisy`. "
              "`cause`: the step with the largest loss (`normals`, `views`, `noise`, `underside`), `ceiling` where "
@@ -282,19 +286,27 @@ def main() -> None:
     ap.add_argument("--external", default="external_24d03f5")
     ap.add_argument("--cli", default="cli_speed_6053210")
     ap.add_argument("--notes", default=str(REPO / "benchmarks" / "scan_misses_notes.yaml"))
+    ap.add_argument("--replace", default="", help="comma-separated results files whose rows replace --scans' rows")
     ap.add_argument("--pictures", type=int, default=0)
     ap.add_argument("--name", default=None)
     args = ap.parse_args()
     import yaml
 
     scans, external, cli = load(args.scans), load(args.external), load(args.cli)
+    replaced = [load(r) for r in args.replace.split(",") if r]
+    if replaced:
+        new = {(r["model"], r["setting"], r["method"]): r for doc in replaced for r in doc["rows"]}
+        scans["rows"] = [new.get((r["model"], r["setting"], r["method"]), r) for r in scans["rows"]]
+        hulls = {(r["model"], r["setting"], r["method"]): r for doc in replaced for r in doc["baselines"]}
+        scans["baselines"] = [hulls.get((r["model"], r["setting"], r["method"]), r) for r in scans["baselines"]]
     notes_doc = yaml.safe_load(Path(args.notes).read_text()) if Path(args.notes).is_file() else {}
     notes = {str(k): v for k, v in (notes_doc.get("models") or {}).items()}
     models = ladder(scans, external)
     walls = wall_thickness(REPO / scans["config"]["data"])
     goals = [goal_table(models, s, m, GOALS[s][m], notes, walls) for s in GOALS for m in ("iou", "cd")]
     name = args.name or f"scan_misses_{scans['commit'][:7]}"
-    doc = {"scans": scans["benchmark"], "external": external["benchmark"], "cli": cli["benchmark"],
+    doc = {"scans": scans["benchmark"], "replaced_by": [d["benchmark"] for d in replaced],
+           "external": external["benchmark"], "cli": cli["benchmark"],
            "scans_commit": scans["commit"], "goals": goals, "hull": hull_check(scans), "speed": speed(cli, scans),
            "speed_note": notes_doc.get("speed", "")}
     if args.pictures:

@@ -1,13 +1,15 @@
 # Why each model misses a scan-benchmark goal and what would fix it (benchmarks/scan_misses.py joins these in).
 # Written from the pictures `python benchmarks/scan_misses.py --pictures 8` draws (the true surface coloured by its
-# signed distance to the fit) and from the ladder columns, for scans_6053210 / external_24d03f5. "wall" is 2V/A of
+# signed distance to the fit) and from the ladder columns, for scans_6053210 / external_24d03f5 (and checked again on
+# scans_3949658 / external_3949658, where poor fits are tried with other seeds). "wall" is 2V/A of
 # the true part over its diagonal; "offset IoU" the IoU a wall of that thickness keeps when both faces sit the fit's
 # cd_surface out: where it is close to the measured IoU, the IoU loss is surface precision on a thin part, not a
 # wrong tree.
 models:
   "131":
     why: "cage of thin bars and walls (wall 1.7 % of the diagonal): 0.2 % surface error already halves the IoU; the
-      exact-normal fit (0.66) misses two long bars (red), and estimated normals blend the two faces of each bar"
+      exact-normal fit (0.81; 0.66 before poor fits got other seeds) still misses bars, and estimated normals blend
+      the two faces of each bar"
     fix: "bars as one box between two parallel plane detections (a thin-wall pair), normals estimated per side of a
       wall; the remaining IoU is surface precision"
   "129":
@@ -30,10 +32,10 @@ models:
     fix: "per-side normals at thin walls; snap each wall to its measured thickness"
   "127":
     why: "slots and a recess on a bent bracket: in full_clean the slot between the two arms is filled (blue) and one
-      arm edge missing (red); full_noisy of the same views fits it (0.944), so this is the fit's search landing in
-      another tree, not missing data"
-    fix: "a second assembly start when the one-sided scan-to-fit distance is twice the noise floor in one region
-      (it is 0.0027 here against 0.0017 in full_noisy)"
+      arm edge missing (red); full_noisy of the same views fits it (0.944), so this is the search landing in another
+      tree, not missing data: the first fit is poor and the best of the four seeds tried keeps 0.79 (seeds 0-3 of a
+      side run gave 0.74-0.94)"
+    fix: "more seeds, or a second assembly start aimed at the region whose scan points sit off the fit"
   "130":
     why: "two deep slots (seen 0.71: their floors and inner walls are out of every view) are filled (blue)"
     fix: "unknowable from xyz alone: free-space carving from the scanner's viewpoints, or views into the slots"
@@ -68,9 +70,10 @@ models:
       0.01 of the goal"
     fix: "-"
   "156":
-    why: "bracket with two round windows: uniform and full_noisy at 0.86 / 0.85 while full_clean gets 0.97 and
-      exact 0.95: one window's rim is fitted as material (red) in those two trees; a search outcome, not missing data"
-    fix: "as 127 (a second assembly start where one region deviates)"
+    why: "bracket with two round windows: uniform at 0.86 while the scanner's views get 0.97: one window's rim is
+      fitted as material (red) in that tree; a search outcome (full_noisy's poor first fit, 0.85, became 0.97 with
+      the other seeds), but the uniform fit's verdict is good, so it is not tried again"
+    fix: "a retry trigger that also sees a good verdict's regional misfit"
   spot:
     why: "organic cow: no primitive set fits it; the tree is capped at 24 primitives"
     fix: "out of scope for a CSG of analytic primitives (the fallback mesh is the honest answer)"
