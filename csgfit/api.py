@@ -239,14 +239,11 @@ def load_pipeline(pipeline: Any, overrides: dict | None = None):
 def _metrics(build, points, output, check, retried: bool) -> dict:
     from .assemble.guard import verdict
     from .csg.evaluate import is_solid
-    from .metrics import coverage as coverage_of
 
     mesh = build.mesh
     m = build.metrics
     valid = is_solid(mesh)
-    coverage = None
-    if output.check_against_scan and valid:
-        coverage = coverage_of(points, mesh, frac=output.coverage_frac)
+    coverage = _coverage(points, mesh, output)
     fallback = m.get("fallback", False)
     return {
         "cd": m.get("cd_scan"), "coverage": coverage, "n_prims": int(build.tree.n_primitives), "valid": valid,
@@ -308,14 +305,21 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress):
 
 
 def _verdict_of(out, check, output) -> str:
-    """:func:`csgfit.assemble.guard.verdict` of an assembly (coverage measured as :func:`_metrics` does)."""
+    """:func:`csgfit.assemble.guard.verdict` of an assembly, with the coverage :func:`_metrics` reports."""
     from .assemble.guard import verdict
+
+    cov = _coverage(out.segmentation.points, out.build.mesh, output)
+    return verdict(check, cov, out.build.metrics.get("fallback", False))
+
+
+def _coverage(points, mesh, output) -> float | None:
+    """Share of the scan points near the solid (None when the output section does not check, or no valid solid)."""
     from .csg.evaluate import is_solid
     from .metrics import coverage as coverage_of
 
-    mesh = out.build.mesh
-    cov = coverage_of(out.segmentation.points, mesh, frac=output.coverage_frac) if is_solid(mesh) else None
-    return verdict(check, cov, out.build.metrics.get("fallback", False))
+    if not (output.check_against_scan and is_solid(mesh)):
+        return None
+    return coverage_of(points, mesh, frac=output.coverage_frac)
 
 
 def _body_metrics(fits, tree) -> dict | None:
