@@ -24,7 +24,8 @@ test: install
 	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 tests
 
 # The shipped regpn/weights/{default,industrial,parts}.pt from nothing (data sets in data/, the runs in runs/; a
-# re-run resumes). About 60 + 15 + 20 minutes of training on 2 cores, plus the data sets.
+# re-run resumes). About 65 (the 60-minute backbone budget, then 5 minutes for the profile head of M) + 15 + 20
+# minutes of training on 2 cores, plus the data sets.
 weights: install
 	.venv/bin/regpn ship --recipe default
 	.venv/bin/regpn ship --recipe industrial

@@ -116,11 +116,14 @@ def main() -> None:
         finally:
             layers.farthest_point_sample, layers.ball_query, layers.BLOCK_ROWS = saved
 
+    base = regpn.predict.Regressor.from_checkpoint(args.baseline) if args.baseline else None
     # the paths alternate, 7 rounds: the machine's speed drifts; medians and the median ratios reported
-    pairs, prev_runs = [], []
+    pairs, prev_runs, base_runs = [], [], []
     for _ in range(7):
         pairs.append((timed(old_path, 1024, 1), timed(lambda: reg.predict(big), 1024, 1)))
         prev_runs.append(timed(previous_ops, 1024, 1))
+        if base is not None:  # the baseline weights through the same predictor (e.g. without the profile head)
+            base_runs.append(timed(lambda: base.predict(big), 1024, 1))
     old_rate = float(np.median([o for o, _ in pairs]))
     net_rate = float(np.median([n for _, n in pairs]))
     pair_ratio = float(np.median([n / o for o, n in pairs]))
@@ -147,6 +150,9 @@ def main() -> None:
              "speedup_vs_unchunked_path": pair_ratio, "previous_index_ops_clouds_per_s": prev_rate,
              "previous_index_ops_runs": prev_runs, "speedup_vs_previous_index_ops": prev_ratio,
              "refined_clouds_per_s": ref_rate,
+             **({"baseline_clouds_per_s": float(np.median(base_runs)), "baseline_runs": base_runs,
+                 "speed_vs_baseline": float(np.median([n / b for (_, n), b in zip(pairs, base_runs)]))}
+                if base_runs else {}),
              "chunk": reg.chunk, "threads": args.threads,
              "one_chunk_forward_s": chunk_fwd, "one_chunk_index_ops_s": chunk_idx,
              "index_ops_share": chunk_idx / chunk_fwd}
@@ -154,12 +160,13 @@ def main() -> None:
           f"x{pair_ratio:.2f}; previous index ops {prev_rate:.0f}, x{prev_ratio:.2f}; "
           f"range {min(n for _, n in pairs):.0f}-{max(n for _, n in pairs):.0f}), refined {ref_rate:.0f} clouds/s; FPS + ball query "
           f"{100 * chunk_idx / chunk_fwd:.0f} % of a chunk's forward pass")
+    if base_runs:
+        print(f"baseline weights {speed['baseline_clouds_per_s']:.0f} clouds/s; ratio x{speed['speed_vs_baseline']:.2f}")
 
     suffix = "" if args.weights == "default" else f"_{args.weights}"
     if args.speed_only:
         write_result(args.name or f"regressor_speed{suffix}", {"config": vars(args), "speed": speed})
         return
-    base = regpn.predict.Regressor.from_checkpoint(args.baseline) if args.baseline else None
     rows, results = {}, {}
     for k, (name, kw) in enumerate(CONDITIONS.items()):
         if name not in wanted:
@@ -183,6 +190,8 @@ def main() -> None:
           f"the index ops before 3c12dfa: {prev_rate:.0f}, x{prev_ratio:.2f}), "
           f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
           f"of a chunk's forward pass."
+          + (f" Baseline weights through the same predictor: {speed['baseline_clouds_per_s']:.0f} clouds/s, "
+             f"ratio x{speed['speed_vs_baseline']:.2f} (median of the rounds' ratios)." if base_runs else "")
           + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
           + f"\n\n{table}\n")
     print(md)

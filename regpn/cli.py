@@ -196,13 +196,15 @@ def ship_cmd(
     scale: float = typer.Option(1.0, help="shrink the recipe (objects, time budget, epochs), e.g. 0.001 for a "
                                           "seconds-long end-to-end check; needs --out-dir"),
     workers: int = typer.Option(2, help="data generation processes"),
+    backbone: Optional[Path] = typer.Option(None, help="trained weights to keep as the backbone instead of "
+                                                       "training it (the recipe's profile head is trained on them)"),
 ):
     """The shipped weights from nothing: make the recipe's missing data sets, train (a re-run resumes),
-    export the best checkpoint with version, date, commit and recipe metadata."""
+    train the recipe's profile head, export with version, date, commit and recipe metadata."""
     from .predict import WEIGHTS_DIR
     from .ship import ship
 
-    meta = ship(recipe, work_dir=work_dir, out_dir=out_dir, scale=scale, workers=workers)
+    meta = ship(recipe, work_dir=work_dir, out_dir=out_dir, scale=scale, workers=workers, backbone=backbone)
     _report_export((out_dir or WEIGHTS_DIR) / f"{meta['recipe']}.pt", meta)
 
 

@@ -9,11 +9,14 @@ says how to make them again:
   their defaults: clean, area-uniform surface points), made under ``WORK/data/NAME``;
 * ``train``: :class:`regpn.train.TrainConfig` fields, with ``data`` / ``extra_data`` naming data sets of
   the recipe; run in ``WORK/runs/RECIPE``;
+* ``profile_head`` (optional): :class:`regpn.train.ProfileHeadConfig` fields of the meridian-profile head of M,
+  trained on the best checkpoint with the training data and augmentation above;
 * ``export``: ``half`` (float16 storage); ``version``: the semantic version the exported weights carry.
 
-``default`` is the paper-preset regressor (60-minute budget from scratch: the paper split + 2 x 24,000
-extra objects with 1,536-point pools, scan-like augmentation on half the objects, random y / z flips, the
-encoder folding y and z);
+``default`` is the paper-preset regressor (60-minute budget from scratch: the backbone's 3,600 s of training
+steps, of which the shipped backbone's best checkpoint used 3,293 s, then 290 s for the meridian-profile head of M;
+the paper split + 2 x 24,000 extra objects with 1,536-point pools, scan-like augmentation on half the objects,
+random y / z flips, the encoder folding y and z);
 ``industrial`` the industrial-preset one (900 s budget, augmentation on 60 % of the objects); ``parts`` the
 regressor of csgfit's free-form bodies (the ``parts`` preset: polygons, stars, toothed discs with m up to 24,
 rounded sections, seen turned about z and at per-axis extent 1; 1,200 s budget).
@@ -38,7 +41,7 @@ RECIPES: dict[str, dict] = {
         # steps in the budget. 1.2.0: the encoder folds y and z (|y|, |z|: exact symmetries of the paper preset),
         # so its 512 points cover a quarter of the surface four times as densely (15-minute probe, same seed and
         # data: validation symmetry 0.892 -> 0.906, fresh partial-view clouds 0.830 -> 0.889)
-        "version": "1.2.0",
+        "version": "1.3.0",
         "datasets": {
             # the Table III split (benchmarks/table3.py makes the same one), with pools for the augmentation
             "paper": {"preset": "paper", "train": 9300, "test": 2300, "points": 512, "pool": 1536,
@@ -50,6 +53,12 @@ RECIPES: dict[str, dict] = {
         "train": {**_RUN, "model_kwargs": {"fold": "yz"}, "data": "paper",
                   "extra_data": ["paper_extra", "paper_extra2"], "seed": 4,
                   "time_budget": 3600.0, "augment": {"clean": 0.5, **_AUGMENT, "flips": True}},
+        # 1.3.0: M from the meridian profile under the backbone's section (regpn.profile): a head trained on the
+        # backbone's outputs for one augmented draw of every training object, 290 s for profiles and fit (chosen
+        # on 3,000 fresh clouds of seed 6000: symmetry 0.937 backbone; head 128-128 30 epochs 0.957, 256-256
+        # 0.960, 256-256-128 0.971)
+        "profile_head": {"bins": 32, "hidden": [256, 256, 128], "backbone": False, "views": 1, "epochs": 60,
+                         "batch": 1024, "lr": 2e-3, "seed": 0, "time_budget": 290.0},
         "export": {"half": True},
     },
     "parts": {
@@ -103,7 +112,7 @@ def resolve_recipe(name: str, *, scale: float = 1.0) -> dict:
     if not 0.0 < scale <= 1.0:
         raise ValueError(f"scale must be in (0, 1], got {scale}")
     r = get_recipe(name)
-    unknown = set(r) - {"version", "datasets", "train", "export"}
+    unknown = set(r) - {"version", "datasets", "train", "export", "profile_head"}
     if unknown:
         raise ValueError(f"recipe {name!r}: unknown keys {sorted(unknown)}")
     datasets = {}
@@ -129,8 +138,18 @@ def resolve_recipe(name: str, *, scale: float = 1.0) -> dict:
         t["epochs"] = max(1, round(t["epochs"] * scale))
         if t.get("time_budget") is not None:
             t["time_budget"] = t["time_budget"] * scale
-    return {"name": name, "version": r["version"], "scale": scale, "datasets": datasets, "train": t,
-            "export": dict(r["export"])}
+    out = {"name": name, "version": r["version"], "scale": scale, "datasets": datasets, "train": t,
+           "export": dict(r["export"])}
+    if r.get("profile_head") is not None:
+        from .train import ProfileHeadConfig
+
+        head = asdict(ProfileHeadConfig(**r["profile_head"]))
+        if scale != 1.0:
+            head["epochs"] = max(1, round(head["epochs"] * scale))
+            if head.get("time_budget") is not None:
+                head["time_budget"] = head["time_budget"] * scale
+        out["profile_head"] = head
+    return out
 
 
 def _scaled(n: int, scale: float) -> int:

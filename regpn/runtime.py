@@ -33,6 +33,7 @@ import numpy as np
 from .codec import TargetCodec, symmetry_support
 from .errors import CheckpointError
 from .params import EXPONENT_IDX, PARAM_NAMES, SYMMETRY_IDX, get_preset
+from .profile import meridian_profile
 from .refine import candidates_from_pairs, refine_and_select
 from .threads import thread_limit
 
@@ -336,6 +337,17 @@ class _RegPointNetPlus:
             raise ValueError("weights do not match a regpn_plus model")
         self.support = [symmetry_support(*self.preset.bounds(PARAM_NAMES[i]), C) for i in SYMMETRY_IDX]
         self.codec = TargetCodec(self.preset, log_exponents=True)
+        # the meridian-profile head of M (regpn_plus profile_bins), standardisation then its MLP
+        self.profile_bins = int(config.get("profile_bins") or 0)
+        if self.profile_bins:
+            self.profile_backbone = bool(config.get("profile_backbone"))
+            self.profile_mu = state["profile_head.mu"].astype(np.float32)
+            self.profile_sd = state["profile_head.sd"].astype(np.float32)
+            self.profile_mlp = _folded_stack(state, "profile_head.mlp.net.")
+            n_in = self.profile_bins + (C if self.profile_backbone else 0)
+            if self.profile_mu.shape != (n_in,) or self.profile_mlp[0][0].shape[1] != n_in \
+                    or self.profile_mlp[-1][0].shape[0] != C:
+                raise ValueError("profile head weights do not match its config")
 
     def forward(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """Shapes: x (B, N, 3) float32 -> m_logits, M_logits (B, C), exponents_norm (B, 6), scales_norm (B, 2)"""
@@ -355,8 +367,16 @@ class _RegPointNetPlus:
             g = np.concatenate([g, np.log(s)[:, None]], axis=1)
         y = np.concatenate([_mlp(g, h, last_relu=False) for h in self.heads], axis=-1)
         C, ne = self.C, len(EXPONENT_IDX)
-        return {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C], "exponents_norm": y[:, 2 * C:2 * C + ne],
-                "scales_norm": y[:, 2 * C + ne:]}
+        out = {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C], "exponents_norm": y[:, 2 * C:2 * C + ne],
+               "scales_norm": y[:, 2 * C + ne:]}
+        if self.profile_bins:  # the cloud's meridian profile under the backbone's section gives M's logits
+            inp = meridian_profile(x, self.decode(out), self.profile_bins)
+            if self.profile_backbone:
+                inp = np.concatenate([inp, self.probabilities(out["M_logits"], self.support[1]).astype(np.float32)],
+                                     axis=1)
+            out["M_logits_backbone"] = out["M_logits"]
+            out["M_logits"] = _mlp((inp - self.profile_mu) / self.profile_sd, self.profile_mlp, last_relu=False)
+        return out
 
     def _set_abstraction(self, xyz: np.ndarray, f: np.ndarray | None, i: int):
         """The first linear layer applied to the N points and S centres, not the S*K grouped rows (as

@@ -4,9 +4,15 @@
    its ``meta.json`` exists; one made with other settings is an error, never overwritten);
 2. trains in ``WORK/runs/RECIPE`` (resumable: a second call continues from ``last.pt``; a finished run, one
    with ``summary.json``, is not trained again);
-3. exports the best checkpoint to ``OUT/RECIPE.pt`` + ``OUT/RECIPE.json`` (default ``OUT``: the package's
-   ``regpn/weights``) with metadata: version, date, git commit of the code, the recipe's name and resolved
-   settings, the data sets' seeds, and the training record :func:`regpn.weights_io.export_checkpoint` keeps.
+3. when the recipe has a ``profile_head``, trains the meridian-profile head of M on the best checkpoint
+   (:func:`regpn.train.train_profile_head`, ``RUN/profile.pt``; again only when the backbone is newer);
+4. exports the best checkpoint (or ``profile.pt``) to ``OUT/RECIPE.pt`` + ``OUT/RECIPE.json`` (default ``OUT``:
+   the package's ``regpn/weights``) with metadata: version, date, git commit of the code, the recipe's name and
+   resolved settings, the data sets' seeds, and the training record :func:`regpn.weights_io.export_checkpoint`
+   keeps.
+
+``backbone``: trained weights to take instead of step 2 (e.g. earlier shipped weights whose backbone the recipe
+keeps); their metadata is recorded under ``backbone``.
 
 A scaled recipe (``scale < 1``) works in data / run folders of its own (``NAME-x0.001``) and must be given
 an ``out_dir``: it never replaces the shipped weights.
@@ -18,17 +24,18 @@ import json
 import subprocess
 from pathlib import Path
 
+from .checkpoint import load_checkpoint
 from .predict import WEIGHTS_DIR
 from .recipes import resolve_recipe
 from .errors import TrainingInterrupted
-from .train import TrainConfig, train
+from .train import ProfileHeadConfig, TrainConfig, train, train_profile_head
 from .weights_io import export_checkpoint
 
 __all__ = ["ship", "ensure_dataset", "code_commit"]
 
 
 def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None = None, scale: float = 1.0,
-         workers: int = 2, show_progress: bool = True) -> dict:
+         workers: int = 2, show_progress: bool = True, backbone: str | Path | None = None) -> dict:
     """Make the data, train, export (see the module docstring). Returns the exported metadata."""
     r = resolve_recipe(recipe, scale=scale)
     work = Path(work_dir)
@@ -39,24 +46,49 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
     folders = {name: work / "data" / (name + tag) for name in r["datasets"]}
     for name, spec in r["datasets"].items():
         ensure_dataset(folders[name], spec, workers=workers, show_progress=show_progress)
-    run = work / "runs" / (r["name"] + tag)
+    run = work / "runs" / (r["name"] + tag + ("-on-backbone" if backbone is not None else ""))
     t = r["train"]
     cfg = TrainConfig(**{**t, "data": str(folders[t["data"]]), "out": str(run),
                          "extra_data": [str(folders[n]) for n in t["extra_data"]],
                          "resume": (run / "last.pt").is_file()})
-    _check_same_run(run, cfg)
-    if not (run / "summary.json").is_file():
-        try:
-            train(cfg, show_progress=show_progress)
-        except TrainingInterrupted as exc:
-            raise TrainingInterrupted(exc.checkpoint, exc.epoch, exc.step,
-                                      "run the same `regpn ship` command again to continue") from None
-    out.mkdir(parents=True, exist_ok=True)
     meta = {"version": r["version"], "date": datetime.datetime.now(datetime.timezone.utc).date().isoformat(),
             "commit": code_commit(), "recipe": r["name"], "recipe_config": r,
             "data_seeds": {name: spec["seed"] for name, spec in r["datasets"].items()}}
-    return export_checkpoint(run / "best.pt", out / f"{r['name']}.pt", half=r["export"]["half"], meta=meta,
+    if backbone is None:
+        _check_same_run(run, cfg)
+        if not (run / "summary.json").is_file():
+            try:
+                train(cfg, show_progress=show_progress)
+            except TrainingInterrupted as exc:
+                raise TrainingInterrupted(exc.checkpoint, exc.epoch, exc.step,
+                                          "run the same `regpn ship` command again to continue") from None
+        source = run / "best.pt"
+    else:
+        source = Path(backbone)
+        meta["backbone"] = _backbone_record(source, work)
+        # the training record is the backbone's (this call trains the head only)
+        own = load_checkpoint(source).get("meta") or {}
+        meta.update({k: own[k] for k in ("data", "seed", "train_config") if k in own})
+    if r.get("profile_head") is not None:
+        head = run / "profile.pt"
+        if not (run / "profile_summary.json").is_file() or not head.is_file() \
+                or head.stat().st_mtime < source.stat().st_mtime:  # none yet, or the backbone changed since
+            train_profile_head(source, cfg.data, run, ProfileHeadConfig(**r["profile_head"]),
+                               extra_data=cfg.extra_data, augment=t.get("augment"), show_progress=show_progress)
+        source = head
+    out.mkdir(parents=True, exist_ok=True)
+    return export_checkpoint(source, out / f"{r['name']}.pt", half=r["export"]["half"], meta=meta,
                              relative_to=work)
+
+
+def _backbone_record(path: Path, work: Path) -> dict:
+    """What the metadata says of weights taken as the backbone: their file and their own record."""
+    own = load_checkpoint(path).get("meta") or {}
+    keep = ("version", "date", "commit", "recipe", "epoch", "steps", "train_seconds", "total_train_seconds",
+            "train_config")
+    p = path.resolve()
+    rel = p.relative_to(work.resolve()).as_posix() if p.is_relative_to(work.resolve()) else path.name
+    return {"weights": rel, **{k: own[k] for k in keep if k in own}}
 
 
 def ensure_dataset(folder: Path, spec: dict, *, workers: int = 2, show_progress: bool = True) -> bool:

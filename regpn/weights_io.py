@@ -47,6 +47,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | 
         parent_cfg = json.loads(pc.read_text()) if pc.is_file() else {}
     if chain:
         info["init_from"] = chain  # nearest parent first
+    if ck.get("profile_head") is not None:  # regpn.train.train_profile_head: its record (train_seconds has both)
+        info["profile_head"] = ck["profile_head"]
     info["total_train_seconds"] = total
     if report:
         info["evaluation"] = json.loads(Path(report).read_text())

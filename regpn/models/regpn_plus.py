@@ -1,5 +1,5 @@
 """Our default regressor: Reg-PointNet++ backbone with classified symmetries, log-space exponents,
-meridian input features and an optional geometric loss."""
+meridian input features, an optional geometric loss and an optional meridian-profile head for M."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -11,7 +11,7 @@ from ..losses import (TargetCodec, mask_logits, per_param_mse, radial_residual_l
 from ..params import EXPONENT_IDX, PARAM_NAMES, SCALE_IDX, SYMMETRY_IDX
 from . import register
 from .base import SupershapeRegressor, SymmetryCandidates
-from .layers import PAPER_HEAD_HIDDEN, HeadBank, PointNet2Encoder, resolve_backbone, scaled
+from .layers import PAPER_HEAD_HIDDEN, HeadBank, MLPHead, PointNet2Encoder, resolve_backbone, scaled
 
 
 def _head_dims(c: int) -> list[int]:
@@ -45,9 +45,16 @@ class RegPointNetPlus(SupershapeRegressor):
     exp_weight : weight of the exponent MSE
     label_smoothing : for the two cross-entropies
     fold : axes whose sign the encoder drops (:class:`regpn.models.layers.PointNet2Encoder`); "" keeps all
+    profile_bins : > 0 adds the meridian-profile head (:class:`ProfileHead`): M's logits come from the cloud's
+        meridian profile under the backbone's section (:func:`regpn.profile.meridian_profile`, that many bins)
+        instead of the backbone's M head (kept as ``M_logits_backbone``). The head is trained after the
+        backbone, on its outputs (:func:`regpn.train.train_profile_head`).
+    profile_hidden : hidden sizes of that head
+    profile_backbone : the head also reads the backbone's M probabilities (C more inputs)
 
-    Output: ``{"m_logits": (B, C), "M_logits": (B, C), "exponents_norm": (B, 6), "scales_norm": (B, 2)}``;
-    exponents in the order n1, n2, n3, N1, N2, N3, log-normalised; scales a, b min-max normalised.
+    Output: ``{"m_logits": (B, C), "M_logits": (B, C), "exponents_norm": (B, 6), "scales_norm": (B, 2)}``
+    [+ ``"M_logits_backbone": (B, C)`` with the profile head]; exponents in the order n1, n2, n3, N1, N2, N3,
+    log-normalised; scales a, b min-max normalised.
 
     Shapes: x (B, N, 3) -> the dict above
     """
@@ -60,13 +67,16 @@ class RegPointNetPlus(SupershapeRegressor):
                  grouping: str = "ball",
                  normalize: bool = True, head: Sequence[int] | None = None, dropout: float = 0.0,
                  meridian: bool = True, geo_weight: float = 0.1, geo_points: int = 128, exp_weight: float = 1.0,
-                 label_smoothing: float = 0.0, paper_size: bool = False, fold: str = ""):
+                 label_smoothing: float = 0.0, paper_size: bool = False, fold: str = "",
+                 profile_bins: int = 0, profile_hidden: Sequence[int] = (128, 128), profile_backbone: bool = False):
         bb = resolve_backbone(paper_size, nsample, width=width, npoint1=npoint1, npoint2=npoint2,
                               radius1=radius1, radius2=radius2, nsample1=nsample1, nsample2=nsample2)
         head = list(scaled(PAPER_HEAD_HIDDEN, bb["width"]) if head is None else head)
         super().__init__(preset, **bb, grouping=grouping, normalize=normalize, head=head, dropout=dropout,
                          meridian=meridian, geo_weight=geo_weight, geo_points=geo_points,
-                         exp_weight=exp_weight, label_smoothing=label_smoothing, **({"fold": fold} if fold else {}))
+                         exp_weight=exp_weight, label_smoothing=label_smoothing, **({"fold": fold} if fold else {}),
+                         **({"profile_bins": int(profile_bins), "profile_hidden": [int(h) for h in profile_hidden],
+                             "profile_backbone": bool(profile_backbone)} if profile_bins else {}))
         self.geo_weight, self.geo_points = float(geo_weight), int(geo_points)
         self.exp_weight, self.label_smoothing = float(exp_weight), float(label_smoothing)
         self.codec = TargetCodec(self.preset, log_exponents=True)
@@ -78,12 +88,35 @@ class RegPointNetPlus(SupershapeRegressor):
         # derived from the preset, so not part of the state dict
         self.register_buffer("support_m", torch.as_tensor(support[0]), persistent=False)
         self.register_buffer("support_M", torch.as_tensor(support[1]), persistent=False)
+        self.profile_head = (ProfileHead(int(profile_bins), profile_hidden, C, C if profile_backbone else 0)
+                             if profile_bins else None)
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         y = self.heads(self.encoder(x))
         ne, C = len(EXPONENT_IDX), self.C
-        return {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C],
-                "exponents_norm": y[:, 2 * C:2 * C + ne], "scales_norm": y[:, 2 * C + ne:]}
+        out = {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C],
+               "exponents_norm": y[:, 2 * C:2 * C + ne], "scales_norm": y[:, 2 * C + ne:]}
+        if self.profile_head is not None:
+            out["M_logits_backbone"] = out["M_logits"]
+            out["M_logits"] = self.profile_head(self.profile_input(x, out))
+        return out
+
+    @torch.no_grad()
+    def profile_input(self, x: torch.Tensor, out: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The profile head's input: the clouds' meridian profiles under the backbone's section parameters
+        [and the backbone's M probabilities].
+
+        Shapes: x (B, N, 3), out from the backbone -> (B, profile_bins [+ C])
+        """
+        from ..profile import meridian_profile
+
+        m = self._argmax_value(out["m_logits"], self.support_m)
+        params = self._raw_params(out, m, torch.ones_like(m)).double().cpu().numpy()
+        prof = meridian_profile(x.detach().double().cpu().numpy(), params, self.profile_head.bins)
+        inp = torch.from_numpy(prof).to(device=x.device, dtype=out["m_logits"].dtype)
+        if self.profile_head.extra:
+            inp = torch.cat([inp, mask_logits(out["M_logits"], self.support_M).softmax(-1)], dim=1)
+        return inp
 
     def loss(self, out, target, points=None):
         target = target.to(out["exponents_norm"].dtype)
@@ -152,3 +185,21 @@ class RegPointNetPlus(SupershapeRegressor):
     def _accuracy(self, logits, support, values) -> float:
         pred = mask_logits(logits.detach(), support).argmax(-1)
         return float((pred == symmetry_classes(values, self.C)).float().mean())
+
+
+class ProfileHead(torch.nn.Module):
+    """M's logits from a meridian profile [+ ``extra`` inputs]: standardised by the training set's mean and
+    spread of each input (buffers ``mu``, ``sd``), then an :class:`regpn.models.layers.MLPHead`.
+
+    Shapes: (B, bins + extra) -> (B, C)
+    """
+
+    def __init__(self, bins: int, hidden: Sequence[int], C: int, extra: int = 0):
+        super().__init__()
+        self.bins, self.extra = int(bins), int(extra)
+        self.register_buffer("mu", torch.zeros(self.bins + self.extra))
+        self.register_buffer("sd", torch.ones(self.bins + self.extra))
+        self.mlp = MLPHead(self.bins + self.extra, list(hidden), C)
+
+    def forward(self, profile: torch.Tensor) -> torch.Tensor:
+        return self.mlp((profile - self.mu) / self.sd)

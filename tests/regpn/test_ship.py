@@ -28,8 +28,18 @@ def test_recipe_is_the_shipped_weights_record(name):
     assert meta["recipe"] == name and meta["recipe_config"] == r and meta["version"] == r["version"]
     assert meta["data_seeds"] == {k: v["seed"] for k, v in r["datasets"].items()}
     # what the training run recorded (before the recipes existed) is what the recipe sets
+    head = r.get("profile_head")
+    head_kwargs = {"profile_bins": head["bins"], "profile_hidden": head["hidden"],
+                   "profile_backbone": head["backbone"]} if head else {}
     assert meta["model"] == t["model"] and meta["config"] == build_model(t["model"], preset=meta["preset"],
-                                                                         **t["model_kwargs"]).config
+                                                                         **t["model_kwargs"], **head_kwargs).config
+    if head:  # the head's own record; with an earlier backbone kept, that backbone's record too
+        assert meta["profile_head"]["config"] == head
+        assert meta["profile_head"]["head_seconds"] <= head["time_budget"] + 15.0  # + the val split, the export
+        if "backbone" in meta:
+            assert meta["backbone"]["train_config"] == meta["train_config"]
+            assert meta["train_seconds"] == pytest.approx(meta["backbone"]["train_seconds"]
+                                                          + meta["profile_head"]["head_seconds"])
     assert meta["data"] == f"data/{t['data']}" and meta["seed"] == t["seed"]
     assert r["datasets"][t["data"]]["config"]["preset"] == meta["preset"]
     tc = meta["train_config"]
@@ -79,6 +89,12 @@ def test_scaled_recipe_end_to_end(tmp_path):
     assert meta["data"] == "data/paper-x0.001" and meta["seed"] == 4 and meta["storage"] == "float16"
     assert meta["train_config"]["extra_data"] == ["data/paper_extra-x0.001", "data/paper_extra2-x0.001"]
     assert meta["steps"] >= 1 and meta["train_seconds"] > 0
+    # the recipe's profile head of M, trained on the run's best checkpoint: one draw of each training object
+    head = meta["profile_head"]
+    assert meta["config"]["profile_bins"] == head["config"]["bins"] == 32
+    assert head["train_clouds"] == 9 + 24 + 24 and head["head_seconds"] > 0
+    assert meta["train_seconds"] >= head["head_seconds"]
+    assert reg.model.profile_head is not None
     assert str(tmp_path) not in (out / "default.json").read_text()  # no machine paths in the record
     for name, seed in meta["data_seeds"].items():
         assert json.loads((work / "data" / f"{name}-x0.001" / "meta.json").read_text())["seed"] == seed
