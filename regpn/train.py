@@ -7,7 +7,8 @@
 * optional wall-clock budget (``--time-budget`` seconds of training steps): the cosine schedule then runs over
   the budget's elapsed fraction and training stops when it is spent (deterministic only without a budget);
 * DistributedDataParallel when started by ``torchrun`` (``torchrun --nproc-per-node 2 -m regpn train ...``;
-  gloo on CPU, NCCL on GPU): each rank takes its shard of every global batch; rank 0 writes the files.
+  gloo on CPU, NCCL on GPU): each rank takes its shard of every global batch; rank 0 writes the files;
+* :func:`train_profile_head`: the meridian-profile head of M, trained on a trained backbone (``regpn ship``).
 
 Checkpoints hold plain data only and are read weights-only (:mod:`regpn.checkpoint`); every file is written
 atomically (:mod:`regpn.fileio`).

@@ -16,11 +16,12 @@ from regpn.params import get_preset
 from regpn.synth import SynthConfig, generate_split
 
 N = 48
-# Measured on this set with the default 1.2.0 weights: network symmetry 0.917, acc_strict 0.451 (mean predictor
-# 0.086), median cd 0.00308 (first 24; mean predictor 0.033); refined (first 24, two-stage refinement) symmetry
-# 1.000, median cd 8.1e-5. (1.1.0 on the same set: 0.896 / 0.438 / 0.00265; 1.0.0: 0.875 / 0.417 / 0.0033;
-# 0.2.0: 0.771 / 0.401 / 0.0055.)
-SYM_NET, STRICT_MARGIN, CD_NET = 0.85, 0.33, 0.0032
+# Measured on this set with the default 1.3.0 weights: network symmetry 0.958 (the backbone's M head: 0.917),
+# acc_strict 0.456 (mean predictor 0.086), median cd 0.00308 (first 24; mean predictor 0.033); refined (first 24,
+# two-stage refinement) symmetry 0.958 (one cloud, true M = 1, refined to M = 3), median cd 8.6e-5. (1.2.0 on the
+# same set: 0.917 / 0.451 / 0.00308, refined 1.000 / 8.1e-5; 1.1.0: 0.896 / 0.438 / 0.00265; 1.0.0: 0.875 / 0.417
+# / 0.0033; 0.2.0: 0.771 / 0.401 / 0.0055.)
+SYM_NET, STRICT_MARGIN, CD_NET = 0.90, 0.33, 0.0032
 SYM_REF, CD_REF = 0.95, 1.1e-4
 
 
@@ -72,3 +73,18 @@ def test_predict_is_deterministic(reg, fresh):
     pts = fresh[0][:8]
     assert np.array_equal(reg.predict(pts), reg.predict(pts))
 
+
+
+def test_profile_head_beats_the_backbone_M_head(reg, fresh):
+    """The shipped M comes from the meridian-profile head; on these clouds it is right where the backbone's own M
+    head is, and more often (measured: 46 against 44 of 48)."""
+    import torch
+
+    from regpn.losses import mask_logits
+
+    pts, true, _ = fresh
+    with torch.inference_mode():
+        out = reg.model(torch.from_numpy(pts.astype(np.float32)))
+    head, own = (mask_logits(out[k], reg.model.support_M).argmax(-1).numpy() + 1
+                 for k in ("M_logits", "M_logits_backbone"))
+    assert (head == true[:, 4]).sum() >= (own == true[:, 4]).sum() + 1
