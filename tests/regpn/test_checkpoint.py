@@ -111,7 +111,7 @@ def test_shipped_weights_are_plain_data_with_their_metadata(name):
     from regpn.recipes import get_recipe
 
     assert meta["version"] == get_recipe(name)["version"] and meta["recipe"] == name
-    assert (meta["date"], meta["commit"]) == {"default": ("2026-12-16", "2f8685f"),
+    assert (meta["date"], meta["commit"]) == {"default": ("2026-12-17", "afb33ce"),
                                               "industrial": ("2026-12-15", "8331d2b")}[name]
     assert all(v.dtype == torch.float16 for v in ck["state_dict"].values() if v.is_floating_point())
     assert Regressor.from_checkpoint(WEIGHTS_DIR / f"{name}.pt").meta == meta
