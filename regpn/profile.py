@@ -8,7 +8,7 @@ M = 1 from M = 2 (they differ by ~1 % of the radius near the poles; the backbone
 
 :func:`meridian_profile` is that curve as ``bins`` mean log radii over |φ| in [0, π/2] (empty bins filled by linear
 interpolation between their filled neighbours), centred on its mean: invariant to scale, to y / z sign flips and
-to the order of the points. numpy only (the torch model and the numpy runtime share it).
+to the order of the points. numpy only, float32 (the torch model and the numpy runtime share it).
 """
 from __future__ import annotations
 
@@ -23,25 +23,32 @@ __all__ = ["meridian_profile", "PROFILE_BINS"]
 PROFILE_BINS = 32
 
 
-def meridian_profile(points: np.ndarray, params: np.ndarray, bins: int = PROFILE_BINS) -> np.ndarray:
+def meridian_profile(points: np.ndarray, params: np.ndarray, bins: int = PROFILE_BINS, *,
+                     azimuth: np.ndarray | None = None, rho: np.ndarray | None = None) -> np.ndarray:
     """Mean log meridian radius per |φ| bin of each cloud, under each cloud's section parameters.
 
-    Shapes: points (B, N, 3), params (B, 10) -> (B, bins) float32
+    Evaluated in float32 (the points are rounded to it). ``azimuth`` = atan2(y, x) and ``rho`` = hypot(x, y) of
+    those float32 points may be passed when the caller has them (the numpy runtime's meridian features).
+
+    Shapes: points (B, N, 3), params (B, 10), azimuth, rho (B, N) -> (B, bins) float32
     """
-    x = np.asarray(points, dtype=np.float64)
-    p = np.asarray(params, dtype=np.float64)
+    x = np.asarray(points, dtype=np.float32)
+    p = np.asarray(params, dtype=np.float32)
     B, N = x.shape[:2]
-    theta = np.arctan2(x[..., 1], x[..., 0])
+    theta = np.arctan2(x[..., 1], x[..., 0]) if azimuth is None else np.asarray(azimuth, dtype=np.float32)
+    rho = np.hypot(x[..., 0], x[..., 1]) if rho is None else np.asarray(rho, dtype=np.float32)
     col = {k: p[:, IDX[k], None] for k in ("m", "n1", "n2", "n3", "a", "b")}
-    log_r1 = log_superformula(theta, col["m"], col["n1"], col["n2"], col["n3"], col["a"], col["b"])
-    log_r1 = np.nan_to_num(log_r1, nan=0.0, posinf=50.0, neginf=-50.0)
-    u = np.hypot(x[..., 0], x[..., 1]) * np.exp(-np.clip(log_r1, -50.0, 50.0))
-    v = np.abs(x[..., 2])
-    phi = np.arctan2(v, u)  # [0, pi/2]
-    with np.errstate(divide="ignore"):
-        log_r = 0.5 * np.log(u * u + v * v)
+    with np.errstate(over="ignore", invalid="ignore"):
+        log_r1 = log_superformula(theta, col["m"], col["n1"], col["n2"], col["n3"], col["a"], col["b"],
+                                  dtype=np.float32)
+        log_r1 = np.clip(np.nan_to_num(log_r1, nan=0.0), -50.0, 50.0)  # float32 holds e^50
+        u = rho * np.exp(-log_r1)
+        v = np.abs(x[..., 2])
+        phi = np.arctan2(v, u)  # [0, pi/2]
+        with np.errstate(divide="ignore"):
+            log_r = np.log(np.hypot(u, v))
     log_r = np.where(np.isfinite(log_r), log_r, 0.0)
-    b = np.minimum((phi * (2.0 * bins / np.pi)).astype(np.int64), bins - 1)
+    b = np.minimum((phi * np.float32(2.0 * bins / np.pi)).astype(np.int64), bins - 1)
     flat = (b + bins * np.arange(B)[:, None]).ravel()
     count = np.bincount(flat, minlength=B * bins).reshape(B, bins)
     total = np.bincount(flat, weights=log_r.ravel(), minlength=B * bins).reshape(B, bins)

@@ -298,10 +298,9 @@ def _mlp(h: np.ndarray, layers, last_relu: bool) -> np.ndarray:
     return h
 
 
-def _meridian_features(x: np.ndarray) -> np.ndarray:
-    """[|p|, elevation, sin(azimuth), cos(azimuth)] (:func:`regpn.models.layers.meridian_features`)."""
-    rho = np.hypot(x[..., 0], x[..., 1])
-    az = np.arctan2(x[..., 1], x[..., 0])
+def _meridian_features(x: np.ndarray, rho: np.ndarray, az: np.ndarray) -> np.ndarray:
+    """[|p|, elevation, sin(azimuth), cos(azimuth)] (:func:`regpn.models.layers.meridian_features`) from the
+    points, their hypot(x, y) and atan2(y, x)."""
     return np.stack([np.linalg.norm(x, axis=-1), np.arctan2(x[..., 2], rho), np.sin(az), np.cos(az)],
                     axis=-1).astype(x.dtype)
 
@@ -357,7 +356,8 @@ class _RegPointNetPlus:
         if self.normalize:
             s = np.maximum(np.linalg.norm(x, axis=-1).mean(axis=1), np.float32(1e-8))  # (B,)
             x = x / s[:, None, None]
-        f = _meridian_features(x) if self.meridian else None
+        rho, az = np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])  # also the profile's
+        f = _meridian_features(x, rho, az) if self.meridian else None
         xyz = x
         for i in range(2):
             xyz, f = self._set_abstraction(xyz, f, i)
@@ -370,7 +370,7 @@ class _RegPointNetPlus:
         out = {"m_logits": y[:, :C], "M_logits": y[:, C:2 * C], "exponents_norm": y[:, 2 * C:2 * C + ne],
                "scales_norm": y[:, 2 * C + ne:]}
         if self.profile_bins:  # the cloud's meridian profile under the backbone's section gives M's logits
-            inp = meridian_profile(x, self.decode(out), self.profile_bins)
+            inp = meridian_profile(x, self.decode(out), self.profile_bins, azimuth=az, rho=rho)
             if self.profile_backbone:
                 inp = np.concatenate([inp, self.probabilities(out["M_logits"], self.support[1]).astype(np.float32)],
                                      axis=1)

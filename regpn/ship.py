@@ -54,6 +54,7 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
     meta = {"version": r["version"], "date": datetime.datetime.now(datetime.timezone.utc).date().isoformat(),
             "commit": code_commit(), "recipe": r["name"], "recipe_config": r,
             "data_seeds": {name: spec["seed"] for name, spec in r["datasets"].items()}}
+    ck = None  # the backbone's checkpoint, when given: read once, for its record and for the head
     if backbone is None:
         _check_same_run(run, cfg)
         if not (run / "summary.json").is_file():
@@ -65,25 +66,26 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
         source = run / "best.pt"
     else:
         source = Path(backbone)
-        meta["backbone"] = _backbone_record(source, work)
+        ck = load_checkpoint(source)
+        own = ck.get("meta") or {}
+        meta["backbone"] = _backbone_record(source, work, own)
         # the training record is the backbone's (this call trains the head only)
-        own = load_checkpoint(source).get("meta") or {}
         meta.update({k: own[k] for k in ("data", "seed", "train_config") if k in own})
     if r.get("profile_head") is not None:
         head = run / "profile.pt"
         if not (run / "profile_summary.json").is_file() or not head.is_file() \
                 or head.stat().st_mtime < source.stat().st_mtime:  # none yet, or the backbone changed since
             train_profile_head(source, cfg.data, run, ProfileHeadConfig(**r["profile_head"]),
-                               extra_data=cfg.extra_data, augment=t.get("augment"), show_progress=show_progress)
+                               extra_data=cfg.extra_data, augment=t.get("augment"), show_progress=show_progress,
+                               checkpoint=ck)
         source = head
     out.mkdir(parents=True, exist_ok=True)
     return export_checkpoint(source, out / f"{r['name']}.pt", half=r["export"]["half"], meta=meta,
                              relative_to=work)
 
 
-def _backbone_record(path: Path, work: Path) -> dict:
-    """What the metadata says of weights taken as the backbone: their file and their own record."""
-    own = load_checkpoint(path).get("meta") or {}
+def _backbone_record(path: Path, work: Path, own: dict) -> dict:
+    """What the metadata says of weights taken as the backbone: their file and their own record ``own``."""
     keep = ("version", "date", "commit", "recipe", "epoch", "steps", "train_seconds", "total_train_seconds",
             "train_config")
     p = path.resolve()

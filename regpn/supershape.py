@@ -108,13 +108,14 @@ def _backend(*xs):
     return _TH if _is_torch(*xs) else _NP
 
 
-def _coerce(x, like=None):
-    """numpy -> float64 array; torch stays torch (numbers follow the tensor's dtype/device)."""
+def _coerce(x, like=None, dtype=np.float64):
+    """numpy -> ``dtype`` array (float64 unless asked); torch stays torch (numbers follow the tensor's
+    dtype/device)."""
     if _is_torch(x):
         return x
     if like is not None and _is_torch(like):
         return _torch().as_tensor(x, dtype=like.dtype, device=like.device)
-    return np.asarray(x, dtype=np.float64)
+    return np.asarray(x, dtype=dtype)
 
 
 def as_param_array(params):
@@ -134,14 +135,17 @@ def _split(params, like=None):
 # ------------------------------------------------------------------------------------------------
 # 2D superformula
 # ------------------------------------------------------------------------------------------------
-def log_superformula(t, m, n1, n2, n3, a=1.0, b=1.0):
-    """Natural log of the superformula radius, overflow-free for exponents up to ~1e300.
+def log_superformula(t, m, n1, n2, n3, a=1.0, b=1.0, *, dtype=np.float64):
+    """Natural log of the superformula radius, overflow-free for exponents up to ~1e300 (float64).
+
+    ``dtype``: what numpy inputs are evaluated in (float32: about 3x faster, ~1e-7 relative; torch inputs keep
+    theirs).
 
     Shapes: all arguments broadcast together -> same broadcast shape.
     """
     xp = _backend(t, m, n1, n2, n3, a, b)
     ref = next((v for v in (t, m, n1, n2, n3, a, b) if _is_torch(v)), None)
-    t, m, n1, n2, n3, a, b = (_coerce(v, ref) for v in (t, m, n1, n2, n3, a, b))
+    t, m, n1, n2, n3, a, b = (_coerce(v, ref, dtype) for v in (t, m, n1, n2, n3, a, b))
     u = m * t / 4.0
     la = xp.safe_log(xp.abs(xp.cos(u))) - xp.log(a)
     lb = xp.safe_log(xp.abs(xp.sin(u))) - xp.log(b)

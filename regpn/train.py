@@ -382,8 +382,10 @@ class ProfileHeadConfig:
 
 def train_profile_head(backbone: str | Path, data: str | Path, out: str | Path, cfg: ProfileHeadConfig, *,
                        extra_data: list[str] | None = None, augment: dict | None = None,
-                       show_progress: bool = True) -> dict:
+                       show_progress: bool = True, checkpoint: dict | None = None) -> dict:
     """Train the meridian-profile head of M on a trained ``regpn_plus`` backbone (its other weights fixed).
+
+    ``checkpoint``: the backbone file's contents when the caller has read them already.
 
     The training clouds are ``cfg.views`` draws of every object of the data sets' train splits (corrupted as
     ``augment`` says, seeded by ``cfg.seed`` and the view), each cloud's profile taken under the backbone's
@@ -404,7 +406,7 @@ def train_profile_head(backbone: str | Path, data: str | Path, out: str | Path, 
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ck = load_checkpoint(backbone)
+    ck = load_checkpoint(backbone) if checkpoint is None else checkpoint
     if ck["model"] != "regpn_plus" or ck["config"].get("profile_bins"):
         raise ValueError(f"{backbone}: a regpn_plus backbone without a profile head is needed")
     model = model_from_checkpoint(ck, backbone).float()

@@ -53,6 +53,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | 
     if report:
         info["evaluation"] = json.loads(Path(report).read_text())
     info.update(meta or {})
+    out.parent.mkdir(parents=True, exist_ok=True)
     write_weights(out, {"model": ck["model"], "config": ck["config"], "preset": info["preset"],
                         "state_dict": state}, info)
     return info

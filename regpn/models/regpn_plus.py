@@ -112,7 +112,7 @@ class RegPointNetPlus(SupershapeRegressor):
 
         m = self._argmax_value(out["m_logits"], self.support_m)
         params = self._raw_params(out, m, torch.ones_like(m)).double().cpu().numpy()
-        prof = meridian_profile(x.detach().double().cpu().numpy(), params, self.profile_head.bins)
+        prof = meridian_profile(x.detach().float().cpu().numpy(), params, self.profile_head.bins)
         inp = torch.from_numpy(prof).to(device=x.device, dtype=out["m_logits"].dtype)
         if self.profile_head.extra:
             inp = torch.cat([inp, mask_logits(out["M_logits"], self.support_M).softmax(-1)], dim=1)

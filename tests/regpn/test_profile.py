@@ -52,6 +52,19 @@ def test_it_tells_M_apart_where_the_clouds_look_alike():
     assert np.all(p1[4:] @ d < mid) and np.all(p2[4:] @ d > mid)
 
 
+def test_float32_section_and_shared_azimuth():
+    """The profile's float32 superformula is the float64 one to ~1e-6 (log radius, exponents up to 60), and
+    passing the points' own azimuth and rho (the runtime's meridian features) changes nothing."""
+    theta = np.linspace(-np.pi, np.pi, 2001)
+    ref = ss.log_superformula(theta, 5.0, 20.0, 60.0, 60.0)
+    f32 = ss.log_superformula(theta, 5.0, 20.0, 60.0, 60.0, dtype=np.float32)
+    assert f32.dtype == np.float32 and np.abs(f32 - ref).max() < 1e-5
+    x = _cloud(STAR, 512).astype(np.float32)
+    az, rho = np.arctan2(x[..., 1], x[..., 0]), np.hypot(x[..., 0], x[..., 1])
+    np.testing.assert_array_equal(meridian_profile(x, STAR[None], azimuth=az, rho=rho),
+                                  meridian_profile(x, STAR[None]))
+
+
 def test_empty_bins_are_interpolated():
     v = np.array([[0.0, 1.0, 0.0, 3.0, 0.0], [0.0] * 5, [2.0, 0.0, 0.0, 0.0, 6.0]])
     filled = np.array([[False, True, False, True, False], [False] * 5, [True, False, False, False, True]])

@@ -12,6 +12,7 @@ from regpn.models import build_model
 from regpn.predict import WEIGHTS_DIR, Regressor
 from regpn.recipes import RECIPES, get_recipe, resolve_recipe
 from regpn.ship import code_commit, ensure_dataset, ship
+from regpn.weights_io import export_checkpoint
 
 SCALE = 0.001
 
@@ -105,6 +106,24 @@ def test_scaled_recipe_end_to_end(tmp_path):
     after = torch.load(out / "default.pt", weights_only=True)
     assert again["steps"] == meta["steps"] and again["epoch"] == meta["epoch"]
     assert all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items())
+    # exported weights kept as the backbone (as 1.3.0 kept 1.2.0's): a head trained on them, their record kept
+    bb = work / "backbones" / "bb.pt"
+    own = export_checkpoint(work / "runs" / "default-x0.001" / "best.pt", bb, meta={"version": "0.0.1"},
+                            relative_to=work)
+    kept = ship("default", work_dir=work, out_dir=tmp_path / "kept", scale=SCALE, workers=1, show_progress=False,
+                backbone=bb)
+    assert (work / "runs" / "default-x0.001-on-backbone" / "profile_summary.json").is_file()
+    assert kept["backbone"]["weights"] == "backbones/bb.pt" and kept["backbone"]["version"] == "0.0.1"
+    assert kept["backbone"]["train_config"] == kept["train_config"] == own["train_config"]
+    assert kept["backbone"]["epoch"] == own["epoch"] and kept["seed"] == own["seed"] == 4
+    assert kept["data"] == own["data"] == "data/paper-x0.001"
+    assert kept["train_seconds"] == pytest.approx(own["train_seconds"] + kept["profile_head"]["head_seconds"])
+    kreg = Regressor.from_checkpoint(tmp_path / "kept" / "default.pt")
+    assert kreg.model.profile_head is not None
+    bb_state = torch.load(bb, weights_only=True)["state_dict"]  # the backbone's weights, the head's beside them
+    kept_state = torch.load(tmp_path / "kept" / "default.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(kept_state[k], v) for k, v in bb_state.items())
+    assert any(k.startswith("profile_head.") for k in kept_state) and len(kept_state) > len(bb_state)
 
 
 def test_ship_refuses_to_mix_or_overwrite(tmp_path):
