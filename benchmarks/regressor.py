@@ -9,8 +9,8 @@ commit 3c12dfa (FPS as a torch loop, ball query on exact distances, no blocks of
 Robustness: clean, Gaussian noise sigma 0.5 / 1 / 2 % of the diagonal, 5 % outliers, 30 % missing (partial,
 cut by a random plane), non-uniform density (``--conditions``: a comma-separated subset). Test seeds (``--seed0``
 + k, default 1000 + k, for the k-th of all conditions) are disjoint from the training seeds (0 and 1).
-Writes benchmarks/results/regressor.json and regressor.md (``regressor_<weights>`` for other weights;
-``--speed-only``: regressor_speed[_<weights>].json).
+Writes benchmarks/results/regressor.json and regressor.md after each condition (``regressor_<weights>`` for other
+weights; ``--speed-only``: regressor_speed[_<weights>].json).
 """
 from __future__ import annotations
 
@@ -168,8 +168,32 @@ def main() -> None:
         write_result(args.name or f"regressor_speed{suffix}", {"config": vars(args), "speed": speed})
         return
     rows, results = {}, {}
-    for k, (name, kw) in enumerate(CONDITIONS.items()):
-        if name not in wanted:
+    name = args.name or f"regressor{suffix}"
+    done: list[str] = []
+
+    def save() -> str:
+        """The .md and .json of the conditions finished so far (rewritten after each: a stopped run keeps them)."""
+        table = format_table(rows)
+        left = [c for c in wanted if c not in done]
+        md = (f"# Shipped regressor ({args.weights}): robustness, {args.n} objects per condition\n\n"
+              + (f"**Partial:** {len(done)} of {len(wanted)} conditions (not run: {', '.join(left)}).\n\n"
+                 if left else "")
+              + f"Throughput ({args.threads} threads, chunks of {reg.chunk}): network {net_rate:.0f} clouds/s "
+              f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run; "
+              f"the index ops before 3c12dfa: {prev_rate:.0f}, x{prev_ratio:.2f}), "
+              f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
+              f"of a chunk's forward pass."
+              + (f" Baseline weights through the same predictor: {speed['baseline_clouds_per_s']:.0f} clouds/s, "
+                 f"ratio x{speed['speed_vs_baseline']:.2f} (median of the rounds' ratios)." if base_runs else "")
+              + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
+              + f"\n\n{table}\n")
+        (RESULTS / f"{name}.md").write_text(md)
+        write_result(name, {"config": vars(args), "speed": speed, "conditions": CONDITIONS, "results": results,
+                            "conditions_done": list(done), "complete": not left})
+        return md
+
+    for k, (cond, kw) in enumerate(CONDITIONS.items()):
+        if cond not in wanted:
             continue
         data = generate_split(SynthConfig(preset=preset, **kw), args.n, args.seed0 + k, "test", workers=2)
         pts, true = data["points"], data["params"]
@@ -179,26 +203,13 @@ def main() -> None:
             for mode, refine in (("network", False), ("refined", True)):
                 pred = r.predict(pts, refine=refine)
                 rep = full_report(pred, true, r.preset, geometry_limit=args.n, iou_limit=args.iou_limit)
-                rows[f"{tag}{name} / {mode}"] = rep
-                results.setdefault(name, {})[f"{tag}{mode}".replace(" ", "_")] = rep
-                print(f"{tag}{name:12s} {mode:8s} symmetry {rep['symmetry_acc']:.3f} "
+                rows[f"{tag}{cond} / {mode}"] = rep
+                results.setdefault(cond, {})[f"{tag}{mode}".replace(" ", "_")] = rep
+                print(f"{tag}{cond:12s} {mode:8s} symmetry {rep['symmetry_acc']:.3f} "
                       f"cd median {rep['cd_median']:.5f}", flush=True)
-    table = format_table(rows)
-    md = (f"# Shipped regressor ({args.weights}): robustness, {args.n} objects per condition\n\n"
-          f"Throughput ({args.threads} threads, chunks of {reg.chunk}): network {net_rate:.0f} clouds/s "
-          f"(median of 7 alternating runs; unchunked path, batch 256 with 2 intra-op threads, unfolded: {old_rate:.0f}; x{pair_ratio:.2f} in the same run; "
-          f"the index ops before 3c12dfa: {prev_rate:.0f}, x{prev_ratio:.2f}), "
-          f"with refinement {ref_rate:.0f} clouds/s. FPS + ball query take {100 * chunk_idx / chunk_fwd:.0f} % "
-          f"of a chunk's forward pass."
-          + (f" Baseline weights through the same predictor: {speed['baseline_clouds_per_s']:.0f} clouds/s, "
-             f"ratio x{speed['speed_vs_baseline']:.2f} (median of the rounds' ratios)." if base_runs else "")
-          + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
-          + f"\n\n{table}\n")
-    print(md)
-    name = args.name or f"regressor{suffix}"
-    (RESULTS / f"{name}.md").write_text(md)
-    write_result(name, {"config": vars(args), "speed": speed, "conditions": CONDITIONS, "results": results})
-
+        done.append(cond)
+        md = save()
+    print(md if done else save())
 
 if __name__ == "__main__":
     main()
