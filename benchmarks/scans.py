@@ -1,12 +1,14 @@
 """Scan benchmark: csgfit on scanner-like clouds (csgfit.scanner) of the InverseCSG models and synthetic scenes.
 
     python benchmarks/scans.py [--settings uniform_xyz,full_clean,full_noisy,top4_noisy] [--models 067,lock]
-                               [--scenes 20] [--seed0 2000] [--workers 1] [--threads 1] [--timeout 300]
+                               [--scenes 20] [--seed0 2000] [--freeform 0] [--workers 1] [--threads 1] [--timeout 300]
                                [--diag-mm 100] [--name scans] [--data PATH] [--out out/benchmarks/scans]
 
 Parts: the public InverseCSG models (``mesh.off`` is the ground truth, ``meta.json`` says ``score_iou``),
 scaled to a ``--diag-mm`` diagonal (mm), and ``--scenes`` synthetic parts ``csgfit.scenes.random_scene(seed0 +
-i)`` (already in mm; IoU scored where the ground-truth mesh is a valid solid). Every cloud is xyz only (no
+i)`` (already in mm; IoU scored where the ground-truth mesh is a valid solid), and ``--freeform`` parts with a
+free-form body (part i of benchmarks/supershape_parts.py, seed ``--freeform-seed0`` + i; the kept body's m is
+checked against the part's). Every cloud is xyz only (no
 normals), in mm, in a random pose; one part gets the same pose (``csgfit.scanner.part_pose``, seed: the scene
 seed, or crc32 of the model name) in every setting:
 
@@ -47,7 +49,7 @@ from external import (DATA, REPO, diagnose, evaluate_row, fit_fields, fmt, run_f
                       summarize, table)
 
 SETTINGS = ("uniform_xyz", "full_clean", "full_noisy", "top4_noisy")
-GROUPS = ("inversecsg", "scenes", "all")
+GROUPS = ("inversecsg", "scenes", "freeform", "all")
 METHODS = ("csgfit", "hull_filtered")
 STAGES = ("preprocess", "segmentation", "fit", "assemble", "total")
 OUTLIER_NEIGHBORS, OUTLIER_STD = 20, 2.0  # the baseline's open3d statistical outlier removal
@@ -207,6 +209,9 @@ def main() -> None:
     ap.add_argument("--models", default=None, help="comma-separated InverseCSG models (default all; '' none)")
     ap.add_argument("--scenes", type=int, default=20, help="number of synthetic scenes")
     ap.add_argument("--seed0", type=int, default=2000, help="scene i is random_scene(seed0 + i)")
+    ap.add_argument("--freeform", type=int, default=0,
+                    help="number of parts with a free-form body (benchmarks/supershape_parts.py's parts)")
+    ap.add_argument("--freeform-seed0", type=int, default=2000, help="free-form part i uses seed freeform-seed0 + i")
     ap.add_argument("--diag-mm", type=float, default=100.0, help="InverseCSG models scaled to this diagonal (mm)")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per fit (subprocess)")
     ap.add_argument("--threads", type=int, default=1)
@@ -220,7 +225,8 @@ def main() -> None:
 
     from csgfit.io import read_cloud, write_cloud
     from csgfit.metrics import load_mesh, valid
-    from csgfit.scenes import random_scene, scan_scene
+    from csgfit.freeform_parts import FREEFORM_KINDS, body_symmetry
+    from csgfit.scenes import make_scene, random_scene, scan_scene
 
     data = Path(args.data)
     settings = [s for s in args.settings.split(",") if s]
@@ -245,6 +251,13 @@ def main() -> None:
                 "score_iou": valid(scene.mesh), "diag_mm": None, "gt_prims": scene.tree.n_primitives,
                 "uniform": lambda: scan_scene(scene, n_points=20000, seed=seed)[0]}
 
+    def freeform(i: int) -> dict:  # part i of benchmarks/supershape_parts.py (the same kind, seed and pose)
+        seed = args.freeform_seed0 + i
+        scene = make_scene(FREEFORM_KINDS[i % len(FREEFORM_KINDS)], seed, random_pose=True)
+        return {"name": scene.name, "group": "freeform", "seed": seed, "mesh": scene.mesh, "kind": scene.kind,
+                "score_iou": valid(scene.mesh), "diag_mm": None, "gt_prims": scene.tree.n_primitives,
+                "m_true": body_symmetry(scene.tree), "uniform": lambda: scan_scene(scene, n_points=20000, seed=seed)[0]}
+
     def job(part: dict, setting: str) -> list[dict]:
         with thread_limit(args.threads):
             pts, gt, n_stray = make_cloud(part, setting, part["diag_mm"])
@@ -265,6 +278,11 @@ def main() -> None:
                 row["error"] = res["error"]
             if (row.get("fit_metrics") or {}).get("fallback"):
                 row["unguarded"] = unguarded(pts, gt, args.pipeline, score_iou=part["score_iou"])
+            if "m_true" in part:  # the body's symmetry against the kept body's m (fit_metrics.body)
+                row["m_true"] = part["m_true"]
+                body = (row.get("fit_metrics") or {}).get("body") or {}
+                row["m_fit"] = body.get("m") if body.get("in_tree") else None
+                row["m_exact"] = row["m_fit"] is not None and round(row["m_fit"]) == row["m_true"]
             gp = part["gt_prims"]
             row["prims_ratio"] = row["n_prims"] / gp if gp and row["n_prims"] is not None else None
             hull = {**common, "method": "hull_filtered", "n_prims": None, "seconds": None, "prims_ratio": None,
@@ -272,7 +290,8 @@ def main() -> None:
             row["diagnosis"] = diagnosis(row, hull)
         print(f"  {part['name']:<26} {setting:<12} {row['status']:<8} prims {fmt(row['n_prims']):>3}"
               f"  cd {fmt(row['cd'])}  F {fmt(row['fscore'], '.3f')}  IoU {fmt(row['iou'], '.3f')}"
-              f"  hull cd {fmt(hull['cd'])}  {fmt(row['seconds'], '.1f')} s  {row['diagnosis']}", flush=True)
+              f"  hull cd {fmt(hull['cd'])}  {fmt(row['seconds'], '.1f')} s  {row['diagnosis']}"
+              + (f"  m {row['m_fit']}/{row['m_true']}" if "m_true" in row else ""), flush=True)
         return [row, hull]
 
     def part_jobs(part: dict) -> list[dict]:
@@ -280,8 +299,10 @@ def main() -> None:
 
     t0 = time.perf_counter()
     sources = [lambda m=m: inversecsg(m) for m in models] + \
-              [lambda s=s: synthetic(s) for s in range(args.seed0, args.seed0 + args.scenes)]
-    print(f"{len(models)} model(s) + {args.scenes} scene(s) x {settings} (timeout {args.timeout:g} s, "
+              [lambda s=s: synthetic(s) for s in range(args.seed0, args.seed0 + args.scenes)] + \
+              [lambda i=i: freeform(i) for i in range(args.freeform)]
+    print(f"{len(models)} model(s) + {args.scenes} scene(s) + {args.freeform} free-form part(s) x {settings} "
+          f"(timeout {args.timeout:g} s, "
           f"{args.threads} thread(s), {args.workers} worker(s))", flush=True)
     with ThreadPoolExecutor(max(1, args.workers)) as pool:
         all_rows = [r for rs in pool.map(lambda src: part_jobs(src()), sources) for r in rs]
@@ -339,10 +360,22 @@ def main() -> None:
     print("\nseconds per stage (csgfit, means)\n" + table(stage_header, stage_body))
     print("\nsummary (failures counted: F=0, IoU=0, CD_norm=1; hull_filtered from the same cloud)\n"
           + table(summary_header, body))
+    ff_header = ["setting", "free-form parts", "body's m exact %", "median prims / true"]
+    ff_body = []
+    for setting in settings:
+        rs = [r for r in rows if r["setting"] == setting and "m_true" in r]
+        if rs:
+            ratios = [r["prims_ratio"] for r in rs if r.get("prims_ratio") is not None]
+            ff_body.append([setting, str(len(rs)), fmt(100 * float(np.mean([r["m_exact"] for r in rs])), ".0f"),
+                            fmt(float(np.median(ratios)) if ratios else None, ".2f")])
+            summary[setting].setdefault("freeform", {})["m_exact_frac"] = float(np.mean([r["m_exact"] for r in rs]))
+    if ff_body:
+        print("\nfree-form bodies (the kept body's m against the part's)\n" + table(ff_header, ff_body))
     print(f"\n{time.perf_counter() - t0:.0f} s in all")
 
     config = {**vars(args), "models": models, "settings": settings,
-              "scene_seeds": list(range(args.seed0, args.seed0 + args.scenes)), "fit_seed": 0,
+              "scene_seeds": list(range(args.seed0, args.seed0 + args.scenes)),
+              "freeform_seeds": list(range(args.freeform_seed0, args.freeform_seed0 + args.freeform)), "fit_seed": 0,
               "scanner_presets": {s: _preset_dict(s) for s in settings if s != "uniform_xyz"},
               "hull_filter": {"nb_neighbors": OUTLIER_NEIGHBORS, "std_ratio": OUTLIER_STD}}
     path = write_result(args.name, {"config": config, "rows": rows,
@@ -353,6 +386,8 @@ def main() -> None:
           "Failures counted (F=0, IoU=0, CD_norm=1.0); IoU over the score_iou parts; every metric against the "
           "posed ground-truth mesh, normalised by its axis-aligned diagonal; hull_filtered = convex hull of the "
           "same cloud after statistical outlier removal.", "", table(summary_header, body, markdown=True), "",
+          *(["## Free-form bodies (the kept body's m against the part's)", "", table(ff_header, ff_body, markdown=True),
+             ""] if ff_body else []),
           "## Seconds per stage (csgfit, means)", "", table(stage_header, stage_body, markdown=True), "",
           "## Worst 5 per setting (by CD_norm)", "", table(model_header, worst_body, markdown=True), "",
           "## Per model", "", table(model_header, model_body, markdown=True), ""]
