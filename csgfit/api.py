@@ -253,6 +253,9 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "cd_seen": None if check is None else check.fit_cd,
         "cd_hull": None if check is None else check.hull_cd,
         "seen": None if check is None else check.seen,
+        "surface_to_scan": None if check is None else check.extra,
+        "surface_to_scan_limit": None if check is None else check.extra_limit,
+        "surface_unsupported": None if check is None else check.unsupported,
         "reach": None if check is None else check.reach,
         "retried": retried, "verdict": verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
@@ -352,7 +355,8 @@ def _guarded(chain, out, seed: int):
     from .stages import Fitted
 
     P, N = out.segmentation.points, out.segmentation.normals
-    check = check_fit(P, out.build.mesh, seed=seed, normals=N)
+    spacing = out.pre.spacing
+    check = check_fit(P, out.build.mesh, seed=seed, normals=N, spacing=spacing)
     if out.build.metrics.get("fallback"):
         return out, check, False, [f"no valid CSG tree could be built; returned the fallback "
                                    f"({out.build.metrics['fallback']})"]
@@ -360,11 +364,10 @@ def _guarded(chain, out, seed: int):
         """The assembly again with only these fits, and its check; (None, None) when it fell back or is wild."""
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, tuple(fits)), settings, seed=seed, output=chain.output)
-        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd, normals=N)
+        check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd, normals=N, spacing=spacing)
         return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
 
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
-    extra_limit = max(MAX_EXTRA_FRAC, 2.0 * float(out.pre.spacing or 0.0) / diag)  # above the sampling floor
+    extra_limit = max(MAX_EXTRA_FRAC, check.extra_limit)  # above the sampling floor (twice the spacing)
     if not check.wild and check.extra > extra_limit and any(f.segment == -1 for f in out.fits) and \
             any(p.name == "body" for p in out.build.tree.primitives()):
         # material where nothing was scanned, with a free-form body in the tree: the tree without the body
@@ -378,6 +381,7 @@ def _guarded(chain, out, seed: int):
         if again is not None:
             return again, check2, True, []
     res = chain.output.mesh_resolution
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     tree = hull_tree(P)
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
@@ -386,5 +390,5 @@ def _guarded(chain, out, seed: int):
            f"{check.hull_cd:.4f} of the diagonal)" if check.worse_than_hull else
            f"reached {check.reach:.2f} of the diagonal past the scan")
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
-    return (replace(out, build=build), check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N), bool(out.fits),
-            [f"the fitted tree {why}; returned the convex hull instead"])
+    hull_check = check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N, spacing=spacing)
+    return replace(out, build=build), hull_check, bool(out.fits), [f"the fitted tree {why}; returned the convex hull instead"]

@@ -48,6 +48,9 @@ _METRIC_NOTES = {
     "cd_seen": "cd over the surface that faces a direction the scan saw (what the guard compares)",
     "cd_hull": "the convex hull's cd_seen",
     "seen": "share of the fitted surface facing a direction the scan saw",
+    "surface_to_scan": "mean distance of that surface to the scan / scan diagonal (material where the scan saw none)",
+    "surface_to_scan_limit": "the largest surface_to_scan of a good fit",
+    "surface_unsupported": "share of that surface more than 1 % of the diagonal from every scan point",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",
     "retried": "the first assembly was rejected and the tree assembled again",
     "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict; the returned one is kept",
@@ -182,6 +185,11 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     limits = f"coverage {cov_s} (good from {GOOD_COVERAGE}), mean scan-to-fit distance {dist_s} of the diagonal " \
              f"(good up to {100 * GOOD_SCAN_DISTANCE:g} %)"
     why = f"the result is a stand-in ({fallback}), not a fitted tree; {limits}" if verdict == "fallback" else limits
+    extra, extra_limit = metrics.get("surface_to_scan"), metrics.get("surface_to_scan_limit")
+    if verdict == "poor" and extra is not None and extra_limit is not None and extra > extra_limit:
+        why = (f"the fitted surface that faces a direction the scan saw lies {100 * extra:.3g} % of the diagonal from "
+               f"the scan on average (good up to {100 * extra_limit:.3g} %): material where the scan saw none, such "
+               f"as a hole filled or a wall carried past the scanned edge; {limits}")
     if verdict == "partial":
         why = (f"only {metrics.get('seen', 0.0):.0%} of the fitted surface faces a direction the scan saw: the rest "
                f"was closed without data (check which side is solid); {limits}")

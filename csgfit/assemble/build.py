@@ -231,14 +231,16 @@ def chamfer_to_scan(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> f
     return 0.5 * (to_scan + to_surface)
 
 
-def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tuple[float, float, float]:
+def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None, far: float | None = None):
     """The two halves of :func:`chamfer_to_scan` and the share of the surface facing a seen direction:
     (mean scan -> surface, mean surface samples -> scan, faced share; 1.0 without ``seen``). An empty mesh
-    gives (inf, inf, 0.0). Shapes: points (N, 3) -> (float, float, float)
+    gives (inf, inf, 0.0). With ``far`` (a distance), a fourth value: the share of the counted surface samples
+    farther than ``far`` from every scan point (1.0 for an empty mesh).
+    Shapes: points (N, 3) -> (float, float, float[, float])
     """
     V, F = (mesh.vertices, mesh.faces) if hasattr(mesh, "faces") else mesh
     if len(F) == 0:
-        return float("inf"), float("inf"), 0.0
+        return (float("inf"), float("inf"), 0.0) + (() if far is None else (1.0,))
     P = np.asarray(points, np.float32)
     d1 = surface_distance(mesh if hasattr(mesh, "faces") else (V, F), P)
     S, Sn, _ = sample_surface((V, F), n, seed)
@@ -249,7 +251,8 @@ def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> tu
         if faced.any():
             S = S[faced]
     d2, _ = kdtree(P).query(S, workers=budget())
-    return float(np.mean(d1)), float(np.mean(d2)), share
+    out = float(np.mean(d1)), float(np.mean(d2)), share
+    return out if far is None else (*out, float(np.mean(d2 > far)))
 
 
 def facing_seen(normals, seen) -> np.ndarray:

@@ -10,7 +10,9 @@ view measured 0.089 against its hull's 0.038 and was replaced by the hull). A tr
 box by more than :data:`MAX_REACH_FRAC` of the diagonal (a primitive fitted to stray points or to a fillet's
 arc; primitives may reach further while an intersection trims them back): the caller retries (the assembly without the free
 clusters' fitted supershapes), then falls back to the hull and says so. The verdict uses the one-sided scan ->
-surface distance (free of the sampling floor) and the coverage.
+surface distance (free of the sampling floor) and the coverage, and a tree whose seen-facing surface lies far from the
+scan on average (material where the scan looked and saw none: a bore filled, a wall carried past the scanned edge)
+is not called good.
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
-           "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "PARTIAL_SEEN"]
+           "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "GOOD_EXTRA", "UNSUPPORTED_FRAC",
+           "PARTIAL_SEEN"]
 
 #: A tree within this fraction of the diagonal (the coverage tolerance) is never rejected for being worse than
 #: the hull: on a convex part the hull is itself near-perfect, and a correct box is then a hair "worse".
@@ -45,6 +48,19 @@ MAX_EXTRA_FRAC = 0.02
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005
+#: ... and at most this mean surface -> scan distance (:attr:`FitCheck.extra`, fraction of the diagonal) over the fitted
+#: surface that faces a direction the scan saw; :func:`check_fit` raises it to twice the point spacing (the
+#: sampling floor). Measured on the committed benchmark fits (scans_3949658, scans_freeform_8da3cdd, external_7716512,
+#: scenes_7716512, supershape_parts_7716512; 301 fits): median 0.004 and 99th percentile 0.0115 on the fits within
+#: CD 0.008 / IoU 0.9 of the ground truth; 22 of the 24 "good" fits above 0.012 were not (from four views above: a
+#: gear's bore filled by a box, walls carried far below the scanned edge, CD 0.009-0.028, IoU 0.10-0.82); the two
+#: others a correct noisy rounded block (0.0143) and the lock from above (0.018, CD 0.0076).
+GOOD_EXTRA = 0.012
+#: The distance (fraction of the diagonal, the coverage tolerance) past which a piece of the seen-facing fitted surface
+#: counts as unsupported by the scan (:attr:`FitCheck.unsupported`). A plate's bore filled, seen from four views
+#: above, leaves 7-19 % of that surface unsupported where the right solid leaves none, while the mean distance
+#: (:attr:`FitCheck.extra`) of the smaller bore stays at 0.006 (tests/csgfit/test_guard.py).
+UNSUPPORTED_FRAC = 0.01
 #: Below this share of the fitted surface facing a seen direction, a fit that is otherwise good is "partial".
 PARTIAL_SEEN = 0.7
 
@@ -61,6 +77,11 @@ class FitCheck:
     reach: float
     #: share of the fitted surface that faces a direction the scan saw (1.0 when no normals were given)
     seen: float = 1.0
+    #: the largest :attr:`extra` of a good fit: :data:`GOOD_EXTRA`, or twice the point spacing when that is more
+    extra_limit: float = GOOD_EXTRA
+    #: share of that seen-facing surface farther than :data:`UNSUPPORTED_FRAC` of the diagonal (or twice the point
+    #: spacing, when more) from every scan point: reported, not yet part of the verdict
+    unsupported: float = 0.0
 
     @property
     def worse_than_hull(self) -> bool:
@@ -79,7 +100,8 @@ class FitCheck:
         return self.worse_than_hull or self.reach > MAX_REACH_FRAC
 
 
-def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, normals=None) -> FitCheck:
+def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, normals=None,
+              spacing: float | None = None) -> FitCheck:
     """Compare a fitted mesh with the convex hull of ``points`` (see the module docstring).
 
     ``hull_cd``: the hull's distance from an earlier check of the same points, normals and seed (it depends on
@@ -87,7 +109,8 @@ def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, norm
     outward normals; given, the surface -> scan half of both distances skips the fitted (and hull) surface that
     faces away from every direction the scan saw (:func:`csgfit.assemble.build.facing_seen`: the back of a part
     scanned in one view, the underside of one seen from above), where closing the part is no error. An empty
-    or missing mesh counts as infinitely far. Shapes: points (N, 3), normals (N, 3) or None -> FitCheck
+    or missing mesh counts as infinitely far. ``spacing``: the scan's point spacing (its units), which sets the
+    floor of :attr:`FitCheck.extra_limit`. Shapes: points (N, 3), normals (N, 3) or None -> FitCheck
     """
     import trimesh
 
@@ -97,23 +120,26 @@ def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, norm
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     if hull_cd is None:
         hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed, seen=normals) / diag
+    limit = max(GOOD_EXTRA, 2.0 * float(spacing or 0.0) / diag)
     if mesh is None or len(mesh.faces) == 0:
-        return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"))
+        return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"), extra_limit=limit, unsupported=1.0)
     lo, hi = np.asarray(mesh.bounds)
     reach = float(np.max(np.r_[hi - P.max(0), P.min(0) - lo])) / diag
-    to_scan, to_surface, share = scan_distances(mesh, P, seed=seed, seen=normals)  # share 1.0 without normals
-    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, to_scan / diag, reach, share)
+    far = max(UNSUPPORTED_FRAC * diag, 2.0 * float(spacing or 0.0))
+    to_scan, to_surface, share, unsupported = scan_distances(mesh, P, seed=seed, seen=normals, far=far)
+    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, to_scan / diag, reach, share, limit, unsupported)
 
 
 def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
     """"fallback" (the hull or another stand-in was returned), "good" (coverage and scan distance within
-    :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`), "partial" (as good, but less than :data:`PARTIAL_SEEN` of
+    :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`, and the seen-facing surface near the scan:
+    :attr:`FitCheck.extra` within :attr:`FitCheck.extra_limit`), "partial" (as good, but less than :data:`PARTIAL_SEEN` of
     the fitted surface faces a direction the scan saw: the rest, e.g. the back of a part scanned in one view, was
     closed without data, and which side of a one-sided scan is solid is a guess) or "poor"."""
     if fallback:
         return "fallback"
     if check is None or coverage is None:
         return "poor"
-    if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE:
+    if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE and check.extra <= check.extra_limit:
         return "good" if check.seen >= PARTIAL_SEEN else "partial"
     return "poor"

@@ -240,3 +240,51 @@ def test_a_poor_fit_keeps_the_try_nearest_the_scan(monkeypatch):
     assert len(kept) == 1 and kept[0]["cd_seen"] == min(t["cd_seen"] for t in tries) == fit.metrics["cd_seen"]
     good = fit_primitives(np.c_[pts, nrm], seed=0, threads=1, **{"output.poor_retries": 0})
     assert "attempts" not in good.metrics and fit.metrics["cd_seen"] <= good.metrics["cd_seen"]
+
+
+
+def _plate_from_above(width, depth, thick, bore_r):
+    """A plate with a through bore scanned from four views above (no stray points, no pose), its true outward
+    normals at the scan points, the part and the scan-frame transform of its model."""
+    import open3d as o3d
+
+    from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+
+    plate = trimesh.creation.box((width, depth, thick))
+    bore = trimesh.creation.cylinder(radius=bore_r, height=4.0 * thick, sections=96)
+    part = trimesh.boolean.difference([plate, bore], engine="manifold")
+    scan = virtual_scan(part, replace(SCANNER_PRESETS["top4_noisy"], random_pose=False, stray_frac=0.0), seed=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(scan.mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(scan.mesh.faces.astype(np.uint32)))
+    near = scene.compute_closest_points(o3d.core.Tensor(scan.points.astype(np.float32)))
+    normals = scan.mesh.face_normals[near["primitive_ids"].numpy()]
+    return scan.points, normals, scan.mesh, scan.pose @ np.diag([scan.scale] * 3 + [1.0]), (plate, bore)
+
+
+@pytest.mark.parametrize("size", ["wide_bore", "narrow_bore"])
+def test_material_where_the_scan_saw_none_is_not_good(size):
+    # four views from above see a plate's top and its bore's walls. A solid that fills the bore, or carries the
+    # walls far below the scanned edge, explains every scan point about as well as the right one; its seen-facing
+    # surface away from the scan gives it away
+    from csgfit.assemble.guard import GOOD_EXTRA
+
+    w, d, t, r = (60.0, 60.0, 10.0, 20.0) if size == "wide_bore" else (80.0, 60.0, 12.0, 14.0)
+    pts, nrm, part, to_scan, (plate, bore) = _plate_from_above(w, d, t, r)
+    deep = trimesh.boolean.difference([trimesh.creation.box((w, d, 3 * t)).apply_translation((0, 0, -t)),
+                                       bore.copy().apply_scale((1.0, 1.0, 3.0))], engine="manifold")
+    right = check_fit(pts, part, normals=nrm)
+    filled = check_fit(pts, plate.copy().apply_transform(to_scan), normals=nrm)
+    walls = check_fit(pts, deep.apply_transform(to_scan), normals=nrm)
+    # the right solid: good, or partial where less than 70 % of its surface faces a seen direction (the underside)
+    assert right.extra < 0.5 * GOOD_EXTRA and right.unsupported < 0.005 and verdict(right, 1.0, False) != "poor"
+    assert walls.extra > 3 * GOOD_EXTRA and walls.unsupported > 0.3 and verdict(walls, 1.0, False) == "poor"
+    assert filled.scan_to_fit < 0.01 and not filled.wild  # the filled bore: nothing else gives it away
+    if size == "wide_bore":  # measured: extra 0.018, 19 % of the seen-facing surface unsupported
+        assert filled.extra > 1.2 * GOOD_EXTRA and verdict(filled, 1.0, False) == "poor"
+    else:  # the mean stays under the bound (measured 0.006); the unsupported share (7 %) shows it
+        assert filled.extra < GOOD_EXTRA and filled.unsupported > 0.04
+    assert right.extra_limit == GOOD_EXTRA
+    # a sparse scan's own sampling floor raises the bound: twice the spacing
+    sparse = check_fit(pts, deep, normals=nrm, spacing=0.1 * float(np.linalg.norm(np.ptp(pts, 0))))
+    assert sparse.extra_limit == pytest.approx(0.2) and verdict(sparse, 1.0, False) != "poor"
