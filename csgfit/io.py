@@ -248,12 +248,15 @@ def _require_xyz(names, shown: str) -> None:
 
 def _cloud_from_columns(columns: Mapping[str, np.ndarray], source: str) -> Cloud:
     """Points from the ``x y z`` columns; normals when all three normal columns exist."""
-    points = np.column_stack([columns[c] for c in "xyz"]).astype(np.float64)
-    normals = None
-    for names in _NORMAL_NAMES:
-        if all(n in columns for n in names):
-            normals = np.column_stack([columns[n] for n in names]).astype(np.float64)
-            break
+    # a signalling NaN in a binary file raises numpy's "invalid value" warning as it is cast: it is read as NaN,
+    # which the cloud's validation reports in one line
+    with np.errstate(invalid="ignore"):
+        points = np.column_stack([columns[c] for c in "xyz"]).astype(np.float64)
+        normals = None
+        for names in _NORMAL_NAMES:
+            if all(n in columns for n in names):
+                normals = np.column_stack([columns[n] for n in names]).astype(np.float64)
+                break
     return Cloud(points, normals, source)
 
 

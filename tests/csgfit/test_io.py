@@ -229,6 +229,28 @@ def test_ascii_ply_with_crlf_and_element_before_vertex(tmp_path):
     np.testing.assert_allclose(read_cloud(path).points, POINTS, rtol=0, atol=0)
 
 
+def test_signalling_nan_in_binary_ply_is_read_as_nan_without_a_warning(tmp_path):
+    # float32 0x7f800001 (big-endian) is a signalling NaN: numpy warns "invalid value encountered in cast" as it is
+    # widened; the reader keeps it as NaN and the validation rejects it in one line
+    import warnings
+
+    from csgfit.validation import check_cloud
+
+    rows = np.arange(36, dtype=">f4").reshape(12, 3)
+    body = bytearray(rows.tobytes())
+    body[4 * 7:4 * 8] = b"\x7f\x80\x00\x01"  # row 2, y
+    path = tmp_path / "snan.ply"
+    path.write_bytes(b"ply\nformat binary_big_endian 1.0\nelement vertex 12\nproperty float x\nproperty float y\n"
+                     b"property float z\nend_header\n" + bytes(body))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cloud = read_cloud(path)
+    assert np.isnan(cloud.points[2, 1]) and np.isfinite(np.delete(cloud.points.ravel(), 7)).all()
+    with pytest.raises(InvalidCloudError) as info:
+        check_cloud(cloud.points)
+    assert "NaN or Inf" in str(info.value) and "row 2" in str(info.value) and "\n" not in str(info.value)
+
+
 def test_pts_with_count_and_intensity(tmp_path):
     path = tmp_path / "leica.pts"
     path.write_bytes(b"50\n" + ascii_rows(np.hstack([POINTS, RNG.integers(0, 255, (50, 4))])))
