@@ -211,5 +211,6 @@ def main() -> None:
         md = save()
     print(md if done else save())
 
+
 if __name__ == "__main__":
     main()

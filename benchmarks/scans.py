@@ -366,9 +366,10 @@ def main() -> None:
         rs = [r for r in rows if r["setting"] == setting and "m_true" in r]
         if rs:
             ratios = [r["prims_ratio"] for r in rs if r.get("prims_ratio") is not None]
-            ff_body.append([setting, str(len(rs)), fmt(100 * float(np.mean([r["m_exact"] for r in rs])), ".0f"),
+            exact = float(np.mean([r["m_exact"] for r in rs]))
+            ff_body.append([setting, str(len(rs)), fmt(100 * exact, ".0f"),
                             fmt(float(np.median(ratios)) if ratios else None, ".2f")])
-            summary[setting].setdefault("freeform", {})["m_exact_frac"] = float(np.mean([r["m_exact"] for r in rs]))
+            summary[setting].setdefault("freeform", {})["m_exact_frac"] = exact
     if ff_body:
         print("\nfree-form bodies (the kept body's m against the part's)\n" + table(ff_header, ff_body))
     print(f"\n{time.perf_counter() - t0:.0f} s in all")

@@ -38,15 +38,14 @@ def meridian_profile(points: np.ndarray, params: np.ndarray, bins: int = PROFILE
     theta = np.arctan2(x[..., 1], x[..., 0]) if azimuth is None else np.asarray(azimuth, dtype=np.float32)
     rho = np.hypot(x[..., 0], x[..., 1]) if rho is None else np.asarray(rho, dtype=np.float32)
     col = {k: p[:, IDX[k], None] for k in ("m", "n1", "n2", "n3", "a", "b")}
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         log_r1 = log_superformula(theta, col["m"], col["n1"], col["n2"], col["n3"], col["a"], col["b"],
                                   dtype=np.float32)
         log_r1 = np.clip(np.nan_to_num(log_r1, nan=0.0), -50.0, 50.0)  # float32 holds e^50
         u = rho * np.exp(-log_r1)
         v = np.abs(x[..., 2])
         phi = np.arctan2(v, u)  # [0, pi/2]
-        with np.errstate(divide="ignore"):
-            log_r = np.log(np.hypot(u, v))
+        log_r = np.log(np.hypot(u, v))
     log_r = np.where(np.isfinite(log_r), log_r, 0.0)
     b = np.minimum((phi * np.float32(2.0 * bins / np.pi)).astype(np.int64), bins - 1)
     flat = (b + bins * np.arange(B)[:, None]).ravel()

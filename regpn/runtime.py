@@ -356,7 +356,9 @@ class _RegPointNetPlus:
         if self.normalize:
             s = np.maximum(np.linalg.norm(x, axis=-1).mean(axis=1), np.float32(1e-8))  # (B,)
             x = x / s[:, None, None]
-        rho, az = np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])  # also the profile's
+        rho = az = None
+        if self.meridian or self.profile_bins:  # computed once for the features and the profile
+            rho, az = np.hypot(x[..., 0], x[..., 1]), np.arctan2(x[..., 1], x[..., 0])
         f = _meridian_features(x, rho, az) if self.meridian else None
         xyz = x
         for i in range(2):
