@@ -253,7 +253,7 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "cd_seen": None if check is None else check.fit_cd,
         "cd_hull": None if check is None else check.hull_cd,
         "seen": None if check is None else check.seen,
-        "surface_to_scan": None if check is None else check.extra,
+        "surface_to_scan": None if check is None else check.open_extra,
         "surface_to_scan_limit": None if check is None else check.extra_limit,
         "surface_unsupported": None if check is None else check.unsupported,
         "reach": None if check is None else check.reach,

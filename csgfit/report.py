@@ -48,7 +48,8 @@ _METRIC_NOTES = {
     "cd_seen": "cd over the surface that faces a direction the scan saw (what the guard compares)",
     "cd_hull": "the convex hull's cd_seen",
     "seen": "share of the fitted surface facing a direction the scan saw",
-    "surface_to_scan": "mean distance of that surface to the scan / scan diagonal (material where the scan saw none)",
+    "surface_to_scan": "mean distance to the scan / scan diagonal of that surface where it looks out into the open "
+                       "(material where the scan saw none)",
     "surface_to_scan_limit": "the largest surface_to_scan of a good fit",
     "surface_unsupported": "share of that surface more than 1 % of the diagonal from every scan point",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",

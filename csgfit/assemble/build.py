@@ -23,7 +23,7 @@ from pipelines.schema import defaults
 from regpn.threads import budget
 
 from ..csg.evaluate import is_solid
-from ..geometry import frame_from_axis, kdtree, sample_surface, surface_distance
+from ..geometry import frame_from_axis, kdtree, raycasting_scene, sample_surface, surface_distance
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
 from .holes import bore_joins, hole_wall, plane_holes
@@ -231,28 +231,62 @@ def chamfer_to_scan(mesh, points, n: int = 20000, seed: int = 0, seen=None) -> f
     return 0.5 * (to_scan + to_surface)
 
 
-def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None, far: float | None = None):
+def scan_distances(mesh, points, n: int = 20000, seed: int = 0, seen=None, detail: bool = False):
     """The two halves of :func:`chamfer_to_scan` and the share of the surface facing a seen direction:
     (mean scan -> surface, mean surface samples -> scan, faced share; 1.0 without ``seen``). An empty mesh
-    gives (inf, inf, 0.0). With ``far`` (a distance), a fourth value: the share of the counted surface samples
-    farther than ``far`` from every scan point (1.0 for an empty mesh).
-    Shapes: points (N, 3) -> (float, float, float[, float])
+    gives (inf, inf, 0.0). Shapes: points (N, 3) -> (float, float, float)
+
+    ``detail``: a :class:`ScanDistances` instead, which adds the surface -> scan distances of the *exposed*
+    seen-facing samples only: those whose outward normal ray leaves the solid without meeting it again. A bore's
+    wall, a slot's sides or a pocket's walls look at the solid's own surface; the scanner may not have seen them
+    for occlusion, so their distance from the scan is no evidence of extra material. A filled bore's cap or a
+    wall carried past the scanned edge looks out into the open.
     """
     V, F = (mesh.vertices, mesh.faces) if hasattr(mesh, "faces") else mesh
     if len(F) == 0:
-        return (float("inf"), float("inf"), 0.0) + (() if far is None else (1.0,))
+        return ScanDistances(float("inf"), float("inf"), 0.0, np.zeros(0)) if detail else \
+            (float("inf"), float("inf"), 0.0)
     P = np.asarray(points, np.float32)
     d1 = surface_distance(mesh if hasattr(mesh, "faces") else (V, F), P)
     S, Sn, _ = sample_surface((V, F), n, seed)
     share = 1.0
+    faced = np.ones(len(S), bool)
     if seen is not None:
         faced = facing_seen(Sn, seen)
         share = float(faced.mean())
-        if faced.any():
-            S = S[faced]
-    d2, _ = kdtree(P).query(S, workers=budget())
+        if not faced.any():
+            faced[:] = True
+    d2, _ = kdtree(P).query(S[faced], workers=budget())
     out = float(np.mean(d1)), float(np.mean(d2)), share
-    return out if far is None else (*out, float(np.mean(d2 > far)))
+    if not detail:
+        return out
+    open_ = _exposed((V, F), S[faced], Sn[faced])
+    return ScanDistances(*out, d2[open_])
+
+
+@dataclass(frozen=True)
+class ScanDistances:
+    """:func:`scan_distances` in detail: the two mean halves (scan units), the faced share, and the surface ->
+    scan distances of the exposed seen-facing samples (:func:`_exposed`)."""
+
+    to_scan: float
+    to_surface: float
+    faced: float
+    exposed: np.ndarray
+
+
+def _exposed(mesh, samples, normals) -> np.ndarray:
+    """Which surface samples look out into the open: the ray from just off the surface along the outward normal
+    meets no face of the mesh. Shapes: samples (M, 3), normals (M, 3) -> (M,) bool"""
+    import open3d as o3d
+
+    V = np.asarray(mesh[0], float)
+    if len(samples) == 0:
+        return np.zeros(0, bool)
+    eps = 1e-4 * float(np.linalg.norm(np.ptp(V, axis=0)))
+    rays = np.hstack([samples + eps * normals, normals]).astype(np.float32)
+    hits = raycasting_scene(mesh).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    return ~np.isfinite(hits)
 
 
 def facing_seen(normals, seen) -> np.ndarray:

@@ -48,18 +48,14 @@ MAX_EXTRA_FRAC = 0.02
 #: The verdict "good": at least this coverage and at most this mean scan-to-surface distance (of the diagonal).
 GOOD_COVERAGE = 0.95
 GOOD_SCAN_DISTANCE = 0.005
-#: ... and at most this mean surface -> scan distance (:attr:`FitCheck.extra`, fraction of the diagonal) over the fitted
-#: surface that faces a direction the scan saw; :func:`check_fit` raises it to twice the point spacing (the
-#: sampling floor). Measured on the committed benchmark fits (scans_3949658, scans_freeform_8da3cdd, external_7716512,
-#: scenes_7716512, supershape_parts_7716512; 301 fits): median 0.004 and 99th percentile 0.0115 on the fits within
-#: CD 0.008 / IoU 0.9 of the ground truth; 22 of the 24 "good" fits above 0.012 were not (from four views above: a
-#: gear's bore filled by a box, walls carried far below the scanned edge, CD 0.009-0.028, IoU 0.10-0.82); the two
-#: others a correct noisy rounded block (0.0143) and the lock from above (0.018, CD 0.0076).
+#: ... and at most this mean surface -> scan distance (:attr:`FitCheck.open_extra`, fraction of the diagonal) over the
+#: exposed fitted surface that faces a direction the scan saw (its outward normal ray leaves the solid: not a bore's
+#: or a pocket's wall, which the scanner may not have seen for occlusion); :func:`check_fit` raises it to twice the
+#: point spacing (the sampling floor). Above it the tree claims material where the scan looked and saw none.
+#: Measured: see benchmarks/RESULTS.md, "Material where the scan saw none".
 GOOD_EXTRA = 0.012
-#: The distance (fraction of the diagonal, the coverage tolerance) past which a piece of the seen-facing fitted surface
-#: counts as unsupported by the scan (:attr:`FitCheck.unsupported`). A plate's bore filled, seen from four views
-#: above, leaves 7-19 % of that surface unsupported where the right solid leaves none, while the mean distance
-#: (:attr:`FitCheck.extra`) of the smaller bore stays at 0.006 (tests/csgfit/test_guard.py).
+#: The distance (fraction of the diagonal, the coverage tolerance) past which a piece of that exposed seen-facing
+#: surface counts as unsupported by the scan (:attr:`FitCheck.unsupported`, reported, not part of the verdict).
 UNSUPPORTED_FRAC = 0.01
 #: Below this share of the fitted surface facing a seen direction, a fit that is otherwise good is "partial".
 PARTIAL_SEEN = 0.7
@@ -77,10 +73,13 @@ class FitCheck:
     reach: float
     #: share of the fitted surface that faces a direction the scan saw (1.0 when no normals were given)
     seen: float = 1.0
-    #: the largest :attr:`extra` of a good fit: :data:`GOOD_EXTRA`, or twice the point spacing when that is more
+    #: the largest :attr:`open_extra` of a good fit: :data:`GOOD_EXTRA`, or twice the point spacing when more
     extra_limit: float = GOOD_EXTRA
-    #: share of that seen-facing surface farther than :data:`UNSUPPORTED_FRAC` of the diagonal (or twice the point
-    #: spacing, when more) from every scan point: reported, not yet part of the verdict
+    #: mean surface -> scan distance (fraction of the diagonal) of the exposed seen-facing fitted surface
+    #: (:func:`csgfit.assemble.build.scan_distances` in detail): material where the scan looked and saw none
+    open_extra: float = 0.0
+    #: share of that exposed seen-facing surface farther than :data:`UNSUPPORTED_FRAC` of the diagonal (or twice
+    #: the point spacing, when more) from every scan point
     unsupported: float = 0.0
 
     @property
@@ -122,24 +121,29 @@ def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, norm
         hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed, seen=normals) / diag
     limit = max(GOOD_EXTRA, 2.0 * float(spacing or 0.0) / diag)
     if mesh is None or len(mesh.faces) == 0:
-        return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"), extra_limit=limit, unsupported=1.0)
+        return FitCheck(float("inf"), hull_cd, float("inf"), float("inf"), extra_limit=limit, open_extra=float("inf"),
+                        unsupported=1.0)
     lo, hi = np.asarray(mesh.bounds)
     reach = float(np.max(np.r_[hi - P.max(0), P.min(0) - lo])) / diag
     far = max(UNSUPPORTED_FRAC * diag, 2.0 * float(spacing or 0.0))
-    to_scan, to_surface, share, unsupported = scan_distances(mesh, P, seed=seed, seen=normals, far=far)
-    return FitCheck(0.5 * (to_scan + to_surface) / diag, hull_cd, to_scan / diag, reach, share, limit, unsupported)
+    d = scan_distances(mesh, P, seed=seed, seen=normals, detail=True)
+    open_extra = float(np.mean(d.exposed)) / diag if len(d.exposed) else 0.0
+    unsupported = float(np.mean(d.exposed > far)) if len(d.exposed) else 0.0
+    return FitCheck(0.5 * (d.to_scan + d.to_surface) / diag, hull_cd, d.to_scan / diag, reach, d.faced, limit,
+                    open_extra, unsupported)
 
 
 def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
     """"fallback" (the hull or another stand-in was returned), "good" (coverage and scan distance within
     :data:`GOOD_COVERAGE` / :data:`GOOD_SCAN_DISTANCE`, and the seen-facing surface near the scan:
-    :attr:`FitCheck.extra` within :attr:`FitCheck.extra_limit`), "partial" (as good, but less than :data:`PARTIAL_SEEN` of
+    :attr:`FitCheck.open_extra` within :attr:`FitCheck.extra_limit`), "partial" (as good, but less than :data:`PARTIAL_SEEN` of
     the fitted surface faces a direction the scan saw: the rest, e.g. the back of a part scanned in one view, was
     closed without data, and which side of a one-sided scan is solid is a guess) or "poor"."""
     if fallback:
         return "fallback"
     if check is None or coverage is None:
         return "poor"
-    if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE and check.extra <= check.extra_limit:
+    if coverage >= GOOD_COVERAGE and check.scan_to_fit <= GOOD_SCAN_DISTANCE and \
+            check.open_extra <= check.extra_limit:
         return "good" if check.seen >= PARTIAL_SEEN else "partial"
     return "poor"

@@ -277,14 +277,28 @@ def test_material_where_the_scan_saw_none_is_not_good(size):
     filled = check_fit(pts, plate.copy().apply_transform(to_scan), normals=nrm)
     walls = check_fit(pts, deep.apply_transform(to_scan), normals=nrm)
     # the right solid: good, or partial where less than 70 % of its surface faces a seen direction (the underside)
-    assert right.extra < 0.5 * GOOD_EXTRA and right.unsupported < 0.005 and verdict(right, 1.0, False) != "poor"
-    assert walls.extra > 3 * GOOD_EXTRA and walls.unsupported > 0.3 and verdict(walls, 1.0, False) == "poor"
+    assert right.open_extra < 0.5 * GOOD_EXTRA and right.unsupported < 0.005 and verdict(right, 1.0, False) != "poor"
+    assert walls.open_extra > 3 * GOOD_EXTRA and walls.unsupported > 0.3 and verdict(walls, 1.0, False) == "poor"
     assert filled.scan_to_fit < 0.01 and not filled.wild  # the filled bore: nothing else gives it away
     if size == "wide_bore":  # measured: extra 0.018, 19 % of the seen-facing surface unsupported
-        assert filled.extra > 1.2 * GOOD_EXTRA and verdict(filled, 1.0, False) == "poor"
+        assert filled.open_extra > 1.2 * GOOD_EXTRA and verdict(filled, 1.0, False) == "poor"
     else:  # the mean stays under the bound (measured 0.006); the unsupported share (7 %) shows it
-        assert filled.extra < GOOD_EXTRA and filled.unsupported > 0.04
+        assert filled.open_extra < GOOD_EXTRA and filled.unsupported > 0.04
     assert right.extra_limit == GOOD_EXTRA
     # a sparse scan's own sampling floor raises the bound: twice the spacing
     sparse = check_fit(pts, deep, normals=nrm, spacing=0.1 * float(np.linalg.norm(np.ptp(pts, 0))))
     assert sparse.extra_limit == pytest.approx(0.2) and verdict(sparse, 1.0, False) != "poor"
+
+
+def test_an_unseen_bore_wall_is_no_extra_material():
+    # a deep narrow bore whose wall the scanner did not see (occlusion): the wall faces a seen direction, so the
+    # plain surface -> scan mean counts it (measured 0.024, twice the bound); its outward normals look at the
+    # opposite wall, so the verdict's exposed mean leaves it out (0.004) and the right solid stays good
+    from csgfit.assemble.guard import GOOD_EXTRA
+
+    pts, nrm, part, to_scan, _ = _plate_from_above(40.0, 40.0, 30.0, 8.0)
+    local = (pts - to_scan[:3, 3]) @ np.linalg.inv(to_scan[:3, :3]).T
+    seen = np.hypot(local[:, 0], local[:, 1]) > 8.5  # no point on the bore's wall
+    check = check_fit(pts[seen], part, normals=nrm[seen])
+    assert check.extra > 1.5 * GOOD_EXTRA and check.open_extra < 0.5 * GOOD_EXTRA and check.unsupported < 0.01
+    assert verdict(check, 1.0, False) != "poor"
