@@ -10,9 +10,9 @@ view measured 0.089 against its hull's 0.038 and was replaced by the hull). A tr
 box by more than :data:`MAX_REACH_FRAC` of the diagonal (a primitive fitted to stray points or to a fillet's
 arc; primitives may reach further while an intersection trims them back): the caller retries (the assembly without the free
 clusters' fitted supershapes), then falls back to the hull and says so. The verdict uses the one-sided scan ->
-surface distance (free of the sampling floor) and the coverage, and a tree whose seen-facing surface lies far from the
-scan on average (material where the scan looked and saw none: a bore filled, a wall carried past the scanned edge)
-is not called good.
+surface distance (free of the sampling floor) and the coverage, and a tree whose exposed seen-facing surface (looking
+out into the open, not into a bore or a pocket the scanner may not have seen into) lies far from the scan on average
+— material where the scan looked and saw none: a bore filled, a wall carried past the scanned edge — is not good.
 """
 from __future__ import annotations
 
