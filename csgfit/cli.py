@@ -497,6 +497,11 @@ def _summary(fit, seconds, verbose):
                   "-" if cov is None else f"{cov:.3f}", f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)
     console.print(table)
+    if verdict == "poor":
+        from .assemble.guard import poor_reasons
+
+        for why in poor_reasons(m):
+            console.print(f"poor: {why}", highlight=False)
     tries = m.get("attempts") or []
     if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
         kept = next((t for t in tries if t.get("kept")), tries[0])

@@ -176,7 +176,7 @@ def _solid(prim) -> str | None:
 
 
 def _verdict(metrics: dict, warnings: list[str]) -> str:
-    from .assemble.guard import GOOD_COVERAGE, GOOD_SCAN_DISTANCE
+    from .assemble.guard import GOOD_COVERAGE, GOOD_SCAN_DISTANCE, poor_reasons
 
     fallback = metrics.get("fallback")
     verdict = metrics.get("verdict") or ("fallback" if fallback else "poor")
@@ -186,11 +186,8 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     limits = f"coverage {cov_s} (good from {GOOD_COVERAGE}), mean scan-to-fit distance {dist_s} of the diagonal " \
              f"(good up to {100 * GOOD_SCAN_DISTANCE:g} %)"
     why = f"the result is a stand-in ({fallback}), not a fitted tree; {limits}" if verdict == "fallback" else limits
-    extra, extra_limit = metrics.get("surface_to_scan"), metrics.get("surface_to_scan_limit")
-    if verdict == "poor" and extra is not None and extra_limit is not None and extra > extra_limit:
-        why = (f"the fitted surface that faces a direction the scan saw lies {100 * extra:.3g} % of the diagonal from "
-               f"the scan on average (good up to {100 * extra_limit:.3g} %): material where the scan saw none, such "
-               f"as a hole filled or a wall carried past the scanned edge; {limits}")
+    if verdict == "poor" and poor_reasons(metrics):
+        why = "; ".join(poor_reasons(metrics))
     if verdict == "partial":
         why = (f"only {metrics.get('seen', 0.0):.0%} of the fitted surface faces a direction the scan saw: the rest "
                f"was closed without data (check which side is solid); {limits}")

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FitCheck", "check_fit", "verdict", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
+__all__ = ["FitCheck", "check_fit", "verdict", "poor_reasons", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
            "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "GOOD_EXTRA", "UNSUPPORTED_FRAC",
            "PARTIAL_SEEN"]
 
@@ -147,3 +147,21 @@ def verdict(check: FitCheck | None, coverage: float | None, fallback) -> str:
             check.open_extra <= check.extra_limit:
         return "good" if check.seen >= PARTIAL_SEEN else "partial"
     return "poor"
+
+
+def poor_reasons(metrics: dict) -> list[str]:
+    """Why a fit's ``metrics`` (:attr:`csgfit.api.FitResult.metrics`) are not good: one phrase per missed bound of
+    :func:`verdict` ([] when none is missed or a value was not measured)."""
+    out = []
+    cov, dist = metrics.get("coverage"), metrics.get("scan_to_fit")
+    extra, limit = metrics.get("surface_to_scan"), metrics.get("surface_to_scan_limit")
+    if cov is not None and cov < GOOD_COVERAGE:
+        out.append(f"coverage {cov:.3f} (good from {GOOD_COVERAGE})")
+    if dist is not None and dist > GOOD_SCAN_DISTANCE:
+        out.append(f"mean scan-to-fit distance {100 * dist:.3g} % of the diagonal (good up to "
+                   f"{100 * GOOD_SCAN_DISTANCE:g} %)")
+    if extra is not None and limit is not None and extra > limit:
+        out.append(f"the fitted surface that faces a direction the scan saw lies {100 * extra:.3g} % of the diagonal "
+                   f"from the scan on average (good up to {100 * limit:.3g} %): material where the scan saw none, "
+                   f"such as a hole filled or a wall carried past the scanned edge")
+    return out

@@ -302,3 +302,30 @@ def test_an_unseen_bore_wall_is_no_extra_material():
     check = check_fit(pts[seen], part, normals=nrm[seen])
     assert check.extra > 1.5 * GOOD_EXTRA and check.open_extra < 0.5 * GOOD_EXTRA and check.unsupported < 0.01
     assert verdict(check, 1.0, False) != "poor"
+
+
+def test_poor_reasons_name_each_missed_bound():
+    from csgfit.assemble.guard import poor_reasons
+    from csgfit.report import _verdict
+
+    good = {"verdict": "good", "coverage": 0.99, "scan_to_fit": 0.001, "surface_to_scan": 0.004,
+            "surface_to_scan_limit": 0.012}
+    assert poor_reasons(good) == [] and poor_reasons({}) == []
+    filled = {**good, "verdict": "poor", "surface_to_scan": 0.018}
+    (why,) = poor_reasons(filled)
+    assert "1.8 %" in why and "1.2 %" in why and "material where the scan saw none" in why
+    both = poor_reasons({**filled, "coverage": 0.9, "scan_to_fit": 0.008})
+    assert len(both) == 3 and both[0].startswith("coverage 0.900") and "0.8 %" in both[1]
+    assert "material where the scan saw none" in _verdict(filled, [])  # the report's verdict box says why
+
+
+def test_cli_summary_says_why_a_fit_is_poor(capsys):
+    from types import SimpleNamespace
+
+    from csgfit.cli import _summary
+
+    m = {"verdict": "poor", "n_prims": 3, "cd_seen": 0.01, "seen": 0.9, "coverage": 0.99, "scan_to_fit": 0.001,
+         "surface_to_scan": 0.018, "surface_to_scan_limit": 0.012}
+    _summary(SimpleNamespace(metrics=m, timings={}), 1.0, False)
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps long lines at the terminal's width
+    assert "poor: the fitted surface" in out and "material where the scan saw none" in out
