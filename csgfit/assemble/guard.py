@@ -161,7 +161,7 @@ def poor_reasons(metrics: dict) -> list[str]:
         out.append(f"mean scan-to-fit distance {100 * dist:.3g} % of the diagonal (good up to "
                    f"{100 * GOOD_SCAN_DISTANCE:g} %)")
     if extra is not None and limit is not None and extra > limit:
-        out.append(f"the fitted surface that faces a direction the scan saw lies {100 * extra:.3g} % of the diagonal "
-                   f"from the scan on average (good up to {100 * limit:.3g} %): material where the scan saw none, "
-                   f"such as a hole filled or a wall carried past the scanned edge")
+        out.append(f"the fitted surface that faces a direction the scan saw and looks out into the open lies "
+                   f"{100 * extra:.3g} % of the diagonal from the scan on average (good up to {100 * limit:.3g} %): "
+                   f"material where the scan saw none, such as a hole filled or a wall carried past the scanned edge")
     return out
