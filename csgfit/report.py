@@ -186,8 +186,9 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     limits = f"coverage {cov_s} (good from {GOOD_COVERAGE}), mean scan-to-fit distance {dist_s} of the diagonal " \
              f"(good up to {100 * GOOD_SCAN_DISTANCE:g} %)"
     why = f"the result is a stand-in ({fallback}), not a fitted tree; {limits}" if verdict == "fallback" else limits
-    if verdict == "poor" and poor_reasons(metrics):
-        why = "; ".join(poor_reasons(metrics))
+    reasons = poor_reasons(metrics) if verdict == "poor" else []
+    if reasons:
+        why = "; ".join(reasons)
     if verdict == "partial":
         why = (f"only {metrics.get('seen', 0.0):.0%} of the fitted surface faces a direction the scan saw: the rest "
                f"was closed without data (check which side is solid); {limits}")

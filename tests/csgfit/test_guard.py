@@ -248,16 +248,14 @@ def _plate_from_above(width, depth, thick, bore_r):
     normals at the scan points, the part and the scan-frame transform of its model."""
     import open3d as o3d
 
+    from csgfit.geometry import raycasting_scene
     from csgfit.scanner import SCANNER_PRESETS, virtual_scan
 
     plate = trimesh.creation.box((width, depth, thick))
     bore = trimesh.creation.cylinder(radius=bore_r, height=4.0 * thick, sections=96)
     part = trimesh.boolean.difference([plate, bore], engine="manifold")
     scan = virtual_scan(part, replace(SCANNER_PRESETS["top4_noisy"], random_pose=False, stray_frac=0.0), seed=0)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(scan.mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(scan.mesh.faces.astype(np.uint32)))
-    near = scene.compute_closest_points(o3d.core.Tensor(scan.points.astype(np.float32)))
+    near = raycasting_scene(scan.mesh).compute_closest_points(o3d.core.Tensor(scan.points.astype(np.float32)))
     normals = scan.mesh.face_normals[near["primitive_ids"].numpy()]
     return scan.points, normals, scan.mesh, scan.pose @ np.diag([scan.scale] * 3 + [1.0]), (plate, bore)
 
