@@ -5,8 +5,8 @@
 
 Each ``scan.ply`` is fitted once with ``fit_primitives(scan, seed=0, threads=...)`` in its own subprocess
 (:func:`external.run_fit`; the tree.json is kept in ``--out`` and reused on the next run unless ``--refit``).
-Every tree is then written as STEP (:func:`csgfit.step.export_step`) and OpenSCAD
-(:func:`csgfit.export.export_scad`); each STEP file is read back with OpenCASCADE's STEP reader and checked
+Every tree is then written as STEP (:func:`csgfit.exchange.step.export_step`) and OpenSCAD
+(:func:`csgfit.exchange.export.export_scad`); each STEP file is read back with OpenCASCADE's STEP reader and checked
 (one solid, ``BRepCheck_Analyzer`` valid, closed shell), its volume compared with the manifold mesh of the
 same tree (:func:`csgfit.csg.evaluate.mesh_of` at 128 x 64), and the SCAD primitive statements are counted
 (parametric ``cube`` / ``cylinder`` (cones too) / ``sphere`` / ``rotate_extrude`` (tori) against ``polyhedron``).
@@ -52,8 +52,9 @@ def check_model(model: str, tree_path: Path, out: Path) -> dict:
     from csgfit.csg.evaluate import mesh_of
     from csgfit.csg.serialize import read_tree_json
     from csgfit.exceptions import CsgfitError
-    from csgfit.export import exact_kind, export_scad
-    from csgfit.step import export_step, read_step, solid_check
+    from csgfit.csg.primitives import exact_kind
+    from csgfit.exchange.export import export_scad
+    from csgfit.exchange.step import export_step, read_step, solid_check
 
     tree = read_tree_json(tree_path).tree
     scad = export_scad(tree, out / f"{model}.scad").read_text()

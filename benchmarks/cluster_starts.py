@@ -58,7 +58,7 @@ MODES = ("templates", "regressor", "templates+reg", "reg_only")
 def segment_cloud(chain, points, normals, *, seed: int, threads: int):
     """The pipeline's preprocess + segmentation stages on one scan -> (Segmented, seconds)."""
     from csgfit.stages import Chain, ScanInput
-    from csgfit.validation import check_cloud
+    from csgfit.exchange.validation import check_cloud
     from regpn.threads import thread_limit
 
     p, n = check_cloud(points, normals)
@@ -233,7 +233,7 @@ def main() -> None:
     import regpn
     from csgfit.api import load_pipeline
     from regpn.threads import thread_limit
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
     from csgfit.stages import build_chain
 
     from regpn.threads import hold_thread_limit
@@ -251,7 +251,7 @@ def main() -> None:
     clouds = []  # (source, name, group, points, normals)
     variants = [v for v in args.scene_variants.split(",") if v]
     if args.scenes > 0:
-        from csgfit.scenes import random_scene, scan_scene
+        from csgfit.synthetic.scenes import random_scene, scan_scene
 
         for i in range(args.scenes):
             sd = args.seed0 + i

@@ -1,6 +1,6 @@
 """Scan conditions the other benchmarks hold fixed: units, distance from the origin, point count, views, noise,
-stray points — the default pipeline on every scene kind (csgfit.scenes: the CSG templates and the free-form
-bodies) through the virtual scanner (csgfit.scanner) under each condition.
+stray points — the default pipeline on every scene kind (csgfit.synthetic.scenes: the CSG templates and the free-form
+bodies) through the virtual scanner (csgfit.synthetic.scanner) under each condition.
 
     python benchmarks/conditions.py [--conditions one_view,km_offset,...] [--workers 2] [--name conditions]
 
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, commit_id, relative_paths, write_result  # noqa: E402
 
 _NOISY = dict(noise_frac=0.0005, registration_frac=0.0005, registration_deg=0.05, stray_frac=0.005)
-#: name -> scanner settings (csgfit.scanner.ScannerConfig fields) + ``offset`` (mm added to every coordinate).
+#: name -> scanner settings (csgfit.synthetic.scanner.ScannerConfig fields) + ``offset`` (mm added to every coordinate).
 CONDITIONS: dict[str, dict] = {
     "mm_6_views": dict(views=6, diag_mm=100.0, **_NOISY),
     "metres": dict(views=6, diag_mm=0.1, **_NOISY),
@@ -46,8 +46,8 @@ SEED0 = 7000
 
 
 def kinds() -> list[str]:
-    from csgfit.freeform_parts import FREEFORM_KINDS
-    from csgfit.scenes import SCENE_KINDS
+    from csgfit.synthetic.freeform_parts import FREEFORM_KINDS
+    from csgfit.synthetic.scenes import SCENE_KINDS
 
     return list(SCENE_KINDS) + list(FREEFORM_KINDS)
 
@@ -63,8 +63,8 @@ def run_one(condition: str, kind: str) -> dict:
     from csgfit import fit_primitives
     from csgfit.exceptions import CsgfitError
     from csgfit.metrics import chamfer, volumetric_iou
-    from csgfit.scanner import ScannerConfig, virtual_scan
-    from csgfit.scenes import make_scene
+    from csgfit.synthetic.scanner import ScannerConfig, virtual_scan
+    from csgfit.synthetic.scenes import make_scene
 
     settings = dict(CONDITIONS[condition])
     offset = float(settings.pop("offset", 0.0))

@@ -258,7 +258,7 @@ def main() -> None:
     ap.add_argument("--name", default=None, help="results file name (default external / external_baselines)")
     args = ap.parse_args()
 
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
     from csgfit.metrics import load_mesh
 
     data = Path(args.data)

@@ -32,7 +32,7 @@ def _check(job: tuple[str, str]) -> dict | None:
     import trimesh
 
     from csgfit.assemble.guard import check_fit
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
     from csgfit.stages import ScanInput, build_chain
     from regpn.threads import hold_thread_limit
 

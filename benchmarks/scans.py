@@ -1,20 +1,20 @@
-"""Scan benchmark: csgfit on scanner-like clouds (csgfit.scanner) of the InverseCSG models and synthetic scenes.
+"""Scan benchmark: csgfit on scanner-like clouds (csgfit.synthetic.scanner) of the InverseCSG models and synthetic scenes.
 
     python benchmarks/scans.py [--settings uniform_xyz,full_clean,full_noisy,top4_noisy] [--models 067,lock]
                                [--scenes 20] [--seed0 2000] [--freeform 0] [--workers 1] [--threads 1] [--timeout 300]
                                [--diag-mm 100] [--name scans] [--data PATH] [--out out/benchmarks/scans]
 
 Parts: the public InverseCSG models (``mesh.off`` is the ground truth, ``meta.json`` says ``score_iou``),
-scaled to a ``--diag-mm`` diagonal (mm), and ``--scenes`` synthetic parts ``csgfit.scenes.random_scene(seed0 +
+scaled to a ``--diag-mm`` diagonal (mm), and ``--scenes`` synthetic parts ``csgfit.synthetic.scenes.random_scene(seed0 +
 i)`` (already in mm; IoU scored where the ground-truth mesh is a valid solid), and ``--freeform`` parts with a
 free-form body (part i of benchmarks/supershape_parts.py, seed ``--freeform-seed0`` + i; the kept body's m is
 checked against the part's). Every cloud is xyz only (no
-normals), in mm, in a random pose; one part gets the same pose (``csgfit.scanner.part_pose``, seed: the scene
+normals), in mm, in a random pose; one part gets the same pose (``csgfit.synthetic.scanner.part_pose``, seed: the scene
 seed, or crc32 of the model name) in every setting:
 
 - ``uniform_xyz``: the area-uniform scan (the model's ``scan.ply`` points; ``scan_scene`` for the scenes),
   normals dropped;
-- ``full_clean``, ``full_noisy``, ``top4_noisy``: ``virtual_scan`` with ``csgfit.scanner.SCANNER_PRESETS``
+- ``full_clean``, ``full_noisy``, ``top4_noisy``: ``virtual_scan`` with ``csgfit.synthetic.scanner.SCANNER_PRESETS``
   (6 views with the part flipped once, clean / noise 0.05 % of the diagonal, registration 0.05 % / 0.05 deg,
   0.5 % stray points / 4 views from above only with the same corruption).
 
@@ -65,7 +65,7 @@ def make_cloud(part: dict, setting: str, diag_mm: float | None):
     """The xyz cloud of one part in one setting and the ground-truth mesh in its frame: ``(points, mesh, n_stray)``."""
     import trimesh
 
-    from csgfit.scanner import part_pose, scanner_preset, virtual_scan
+    from csgfit.synthetic.scanner import part_pose, scanner_preset, virtual_scan
 
     if setting == "uniform_xyz":
         pose, scale = part_pose(part["mesh"], part["seed"], diag_mm=diag_mm)
@@ -223,10 +223,10 @@ def main() -> None:
 
     from regpn.threads import thread_limit
 
-    from csgfit.io import read_cloud, write_cloud
+    from csgfit.exchange.io import read_cloud, write_cloud
     from csgfit.metrics import load_mesh, valid
-    from csgfit.freeform_parts import FREEFORM_KINDS, body_symmetry
-    from csgfit.scenes import make_scene, random_scene, scan_scene
+    from csgfit.synthetic.freeform_parts import FREEFORM_KINDS, body_symmetry
+    from csgfit.synthetic.scenes import make_scene, random_scene, scan_scene
 
     data = Path(args.data)
     settings = [s for s in args.settings.split(",") if s]
@@ -397,7 +397,7 @@ def main() -> None:
 
 
 def _preset_dict(name: str) -> dict:
-    from csgfit.scanner import SCANNER_PRESETS
+    from csgfit.synthetic.scanner import SCANNER_PRESETS
 
     return SCANNER_PRESETS[name].to_dict()
 

@@ -1,4 +1,4 @@
-"""Synthetic scenes benchmark: csgfit on seeded csgfit.scenes parts, scored against their ground-truth meshes.
+"""Synthetic scenes benchmark: csgfit on seeded csgfit.synthetic.scenes parts, scored against their ground-truth meshes.
 
     python benchmarks/scenes.py [--n 50] [--variants clean,noisy,partial] [--threads 2] [--timeout 120]
                                 [--workers 1] [--seed0 1000] [--out out/benchmarks/scenes]
@@ -56,9 +56,9 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / "scenes"), help="scans and predicted meshes")
     args = ap.parse_args()
 
-    from csgfit.io import write_cloud
+    from csgfit.exchange.io import write_cloud
     from csgfit.metrics import valid
-    from csgfit.scenes import random_scene, scan_scene
+    from csgfit.synthetic.scenes import random_scene, scan_scene
 
     variants = [v for v in args.variants.split(",") if v]
     bad = [v for v in variants if v not in VARIANTS]

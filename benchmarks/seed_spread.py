@@ -28,7 +28,7 @@ def fit_case(case: tuple[str, str, int, str]) -> dict:
     import warnings
 
     from csgfit.api import fit_primitives
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
     from csgfit.metrics import load_mesh
 
     setting, model, seed, scans = case

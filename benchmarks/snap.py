@@ -1,5 +1,5 @@
 """Design-intent benchmark: fitted hole radii and plate thicknesses against ground truth drawn on a designer's
-grid, without and with snapping (csgfit.snap).
+grid, without and with snapping (csgfit.assemble.snap).
 
     python benchmarks/snap.py [--n 18] [--seed0 2000] [--grid-mm 0.5] [--noise 0.001] [--threads 1]
                               [--n-points 20000] [--name snap]
@@ -19,7 +19,7 @@ scan is fitted twice with the default pipeline and the same seed, ``assemble.sna
 * the tree's scan CD (``metrics["cd"]``), and against the part itself ``cd_surface`` and ``iou``
   (csgfit.metrics: surface distance to the ground-truth mesh / its diagonal, no sampling floor; volumetric IoU);
 * the snaps kept and refused, and three sigmas: the true noise, the one preprocessing estimated and the one
-  csgfit.snap used (the estimate, or the points' scatter about the tree).
+  csgfit.assemble.snap used (the estimate, or the points' scatter about the tree).
 
 Writes benchmarks/results/<name>.json and <name>.md.
 """
@@ -143,7 +143,7 @@ def main() -> None:
 
     from csgfit.exceptions import FitWarning
     from csgfit.metrics import cd_surface, volumetric_iou
-    from csgfit.scenes import make_scene, scan_scene
+    from csgfit.synthetic.scenes import make_scene, scan_scene
 
     warnings.simplefilter("ignore", FitWarning)
     variants = {"clean": 0.0, "noisy": args.noise}

@@ -2,7 +2,7 @@
 
     python benchmarks/speed.py [--sizes 50000 200000 1000000] [--threads 2] [--kind flange] [--repeat 1]
 
-The scan is a csgfit.scenes part (``make_scene(kind, 0)``, default a flange) sampled with N area-uniform points
+The scan is a csgfit.synthetic.scenes part (``make_scene(kind, 0)``, default a flange) sampled with N area-uniform points
 (``scan_scene(..., seed=0)``), written as PLY. Every measurement runs in a fresh subprocess, so its peak memory
 is that process's own ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (C++ allocations of open3d / manifold3d
 included, unlike tracemalloc):
@@ -11,7 +11,7 @@ included, unlike tracemalloc):
   open3d, manifold3d and csgfit are imported before it, reported as ``import s``), ``fit.timings`` per stage and
   ``other`` = the call minus the stages (reading, checks, metrics against the scan) (benchmarks/external.py
   ``run_fit``);
-- reference: the same file read with csgfit.io, then open3d ``voxel_down_sample`` to about the default pipeline's
+- reference: the same file read with csgfit.exchange.io, then open3d ``voxel_down_sample`` to about the default pipeline's
   20,000 points (one probe at diag / 100, one rescaled pass) and ``cluster_dbscan`` (eps = 0.02 x diag, the
   default ``cluster_eps_frac``, min_points 10) on the result: the cost of the open3d work every pipeline does.
 
@@ -37,7 +37,7 @@ REFERENCE = r"""
 import json, resource, sys, time
 import numpy as np
 import open3d as o3d
-from csgfit.io import read_cloud
+from csgfit.exchange.io import read_cloud
 path, target = sys.argv[1], int(sys.argv[2])
 t0 = time.perf_counter()
 points = read_cloud(path).points
@@ -89,8 +89,8 @@ def _combine(runs: list[dict]) -> dict:
 def benchmark_scan(path, n_points: int, *, kind: str = "flange"):
     """The benchmark scan: ``make_scene(kind, 0)`` sampled with ``n_points`` area-uniform points
     (``scan_scene(..., seed=0)``), written as PLY at ``path``; returns (scene, path)."""
-    from csgfit.io import write_cloud
-    from csgfit.scenes import make_scene, scan_scene
+    from csgfit.exchange.io import write_cloud
+    from csgfit.synthetic.scenes import make_scene, scan_scene
 
     scene = make_scene(kind, 0)
     pts, nrm = scan_scene(scene, n_points=n_points, seed=0)

@@ -4,7 +4,7 @@
                                           [--threads 1] [--workers 2] [--timeout 120] [--seed0 2000]
                                           [--out out/benchmarks/supershape_parts]
 
-Part i is ``make_scene(FREEFORM_KINDS[i % 6], seed0 + i, random_pose=True)`` (csgfit.freeform_parts: polygon
+Part i is ``make_scene(FREEFORM_KINDS[i % 6], seed0 + i, random_pose=True)`` (csgfit.synthetic.freeform_parts: polygon
 prisms m = 3 ... 12, star knobs, gear-like discs, rounded plates, rounded blocks, domes; millimetres), scanned with
 ``scan_scene(scene, n_points=20000, seed=seed0 + i, ...)`` clean and noisy (noise 0.005 of the diagonal, 1 %
 outliers), as benchmarks/scenes.py does. Each scan is fitted once per mode in its own subprocess
@@ -69,7 +69,7 @@ def body_match(tree_path: Path | None, m_true: int, round_true: bool) -> dict:
     if tree_path is None or not Path(tree_path).is_file():
         return {"free_form": False, "m_fit": None, "m_exact": False}
     from csgfit.csg import read_tree_json
-    from csgfit.describe import section_kind
+    from csgfit.report.describe import section_kind
 
     prims = read_tree_json(tree_path).tree.primitives()
     free = [p for p in prims if p.kind in FREE_KINDS]
@@ -112,11 +112,11 @@ def main() -> None:
     ap.add_argument("--name", default=NAME, help="result file stem in benchmarks/results/")
     args = ap.parse_args()
 
-    from csgfit.describe import section_kind
-    from csgfit.freeform_parts import FREEFORM_KINDS, body_symmetry
-    from csgfit.io import write_cloud
+    from csgfit.report.describe import section_kind
+    from csgfit.synthetic.freeform_parts import FREEFORM_KINDS, body_symmetry
+    from csgfit.exchange.io import write_cloud
     from csgfit.metrics import valid
-    from csgfit.scenes import make_scene, scan_scene
+    from csgfit.synthetic.scenes import make_scene, scan_scene
 
     variants = [v for v in args.variants.split(",") if v]
     modes = [m for m in args.modes.split(",") if m]

@@ -4,17 +4,15 @@
     >>> fit = csgfit.fit_primitives("scan.ply")
     >>> fit.save("tree.json")
 
-Everything heavy (open3d, torch, manifold3d, trimesh) is imported lazily, so ``import csgfit`` is fast.
+Everything heavy (open3d, torch, manifold3d, trimesh) is imported lazily, so ``import csgfit`` is fast, and
+importing it changes nothing outside csgfit (no patched modules, no signal handlers, no global settings).
 """
 from __future__ import annotations
 
 from importlib import import_module
 from typing import TYPE_CHECKING
 
-from ._open3d_import import defer_plotly_viewer
 from .exceptions import CsgfitError
-
-defer_plotly_viewer()  # open3d's import without plotly and dash (0.3-0.45 s a process): see csgfit._open3d_import
 
 try:
     from importlib.metadata import PackageNotFoundError, version as _version

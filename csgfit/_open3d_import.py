@@ -1,10 +1,12 @@
 """open3d without its plotly / dash viewer at import time.
 
 ``import open3d`` imports ``open3d.visualization``, whose ``draw_plotly`` module imports plotly and dash at its
-top: 0.3-0.45 s of a process that never draws with plotly (a third of open3d's import, a twentieth of a whole CLI
-fit). :func:`defer_plotly_viewer` puts a stand-in for that one module in ``sys.modules`` before open3d is
-imported: its three public functions, and any other attribute asked for, load the real module on first use and
-hand over to it, so ``open3d.visualization.draw_plotly(...)`` still works. Nothing happens when open3d is already
+top: a third of open3d's import time in a process that never draws with plotly. Only the ``csgfit`` program
+installs it (:mod:`csgfit.cli`, run as the console script); ``import csgfit`` leaves open3d alone.
+
+:func:`defer_plotly_viewer` puts a stand-in for that one module in ``sys.modules`` before open3d is imported:
+its three public functions, and any other attribute asked for, load the real module on first use and hand over
+to it, so ``open3d.visualization.draw_plotly(...)`` still works. Nothing happens when open3d is already
 imported or is not installed, or when ``CSGFIT_EAGER_OPEN3D`` is set in the environment.
 """
 from __future__ import annotations

@@ -31,7 +31,7 @@ class CSGFit:
         within ``coverage_frac`` x diagonal of the surface), ``n_prims``, ``valid`` (non-empty watertight
         manifold), ``fallback`` (False, or "convex_hull" when no tree could be built), ``label_error``,
         ``n_candidates``, ``snaps`` (design-intent snaps kept) and ``design_intent`` (every snap with its cost,
-        the grid and sigma: :meth:`csgfit.snap.SnapResult.report`; None when snapping is off).
+        the grid and sigma: :meth:`csgfit.assemble.snap.SnapResult.report`; None when snapping is off).
     timings : dict
         Seconds per stage (preprocess, segmentation, fit, assemble) and in total.
     pipeline : pipelines.PipelineConfig
@@ -104,8 +104,8 @@ class CSGFit:
     def to_step(self, path: str | os.PathLike, **kwargs):
         """Write the tree as a STEP file of exact B-rep solids (OpenCASCADE, the ``cad`` extra); returns the path.
 
-        ``kwargs`` go to :func:`csgfit.step.export_step` (``freeform="bspline"`` or ``"faceted"``)."""
-        from .step import export_step
+        ``kwargs`` go to :func:`csgfit.exchange.step.export_step` (``freeform="bspline"`` or ``"faceted"``)."""
+        from .exchange.step import export_step
 
         n_theta, n_phi = self.mesh_resolution
         return export_step(self.tree, path, **{"n_theta": n_theta, "n_phi": n_phi, **kwargs})
@@ -115,8 +115,8 @@ class CSGFit:
         """Write a self-contained HTML report of the fit (verdict, pictures, tree, metrics) atomically; returns
         the path. ``units``: the scan's unit ("mm") when known; ``warnings``: messages to show with the verdict;
         ``timings``: include the seconds per stage (then reruns differ; without them the same input and seed
-        give a byte-identical page). See :mod:`csgfit.report`."""
-        from .report import write_report
+        give a byte-identical page). See :mod:`csgfit.report.html`."""
+        from .report.html import write_report
 
         return write_report(self, path, units=units, warnings=warnings, timings=timings)
 
@@ -139,7 +139,7 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     Parameters
     ----------
     cloud : path (.ply, .pcd, .xyz, .npy ...), ndarray (N, 3) or (N, 6) (points + normals),
-        ``open3d.geometry.PointCloud`` or :class:`csgfit.io.Cloud`.
+        ``open3d.geometry.PointCloud`` or :class:`csgfit.exchange.io.Cloud`.
     pipeline : name of a built-in pipeline ("default", "fast", "industrial"), a YAML path, or a
         ``pipelines.PipelineConfig``.
     seed : every random choice is seeded from it; the same seed gives a byte-identical tree.json.
@@ -165,9 +165,9 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     import warnings
 
     from .csg.serialize import InputSummary
-    from .io import read_cloud
+    from .exchange.io import read_cloud
     from .stages import ScanInput, build_chain
-    from .validation import check_cloud
+    from .exchange.validation import check_cloud
 
     t0 = time.perf_counter()
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

@@ -99,7 +99,7 @@ def fit_one(scan: str, out: str, pipeline: str, seed: int, threads: int, mesh: b
         fit = fit_primitives(scan, pipeline=pipeline, seed=seed, threads=threads)
         Path(out).mkdir(parents=True, exist_ok=True)
         if mesh:
-            from .export import export_mesh
+            from .exchange.export import export_mesh
 
             export_mesh(fit.to_mesh(), Path(out) / "mesh.stl")
         fit.save(Path(out) / "tree.json")  # last: its presence marks the scan as done

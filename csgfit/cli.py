@@ -48,6 +48,11 @@ if (_is_the_program() and threading.current_thread() is threading.main_thread()
         and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
     signal.signal(signal.SIGINT, _exit_interrupted)
 
+if _is_the_program():  # the csgfit program itself, never a host that imports this module
+    from ._open3d_import import defer_plotly_viewer
+
+    defer_plotly_viewer()  # open3d without its plotly / dash viewer: see csgfit._open3d_import
+
 import typer  # noqa: E402  (after the handler above)
 
 __all__ = ["app", "main"]
@@ -219,7 +224,7 @@ def make_scenes_command(
     random_pose: bool = typer.Option(False, "--random-pose", help="random rotation/translation per part"),
     scanner: Optional[str] = typer.Option(None, "--scanner", help="scan with the virtual scanner instead of "
                                           "area-uniform sampling: full_clean, full_noisy or top4_noisy "
-                                          "(xyz only, random pose, mm; see csgfit.scanner)"),
+                                          "(xyz only, random pose, mm; see csgfit.synthetic.scanner)"),
     diag_mm: Optional[float] = typer.Option(None, "--diag-mm", min=1e-6, help="with --scanner: scale each part "
                                             "to this diagonal in mm"),
     quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress bar"),
@@ -230,7 +235,7 @@ def make_scenes_command(
 
     def body():
         from .exceptions import ParameterError
-        from .scenes import scanner_preset, write_scenes
+        from .synthetic.scenes import scanner_preset, write_scenes
 
         if scanner is None:
             if diag_mm is not None:
@@ -360,19 +365,19 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
     if len(set(dests)) != len(dests):
         raise OutputError("two outputs name the same file; give each output its own path")
     if mesh is not None:
-        from .export import MESH_FORMATS
+        from .exchange.export import MESH_FORMATS
 
         if mesh.suffix.lower() not in MESH_FORMATS:
             raise OutputError(f"unsupported mesh extension {mesh.suffix or '(none)'!r} for {str(mesh)!r}; "
                               f"expected one of {', '.join(MESH_FORMATS)}")
     if step is not None:
-        from .step import STEP_EXTENSIONS
+        from .exchange.step import STEP_EXTENSIONS
 
         if step.suffix.lower() not in STEP_EXTENSIONS:
             raise OutputError(f"unsupported STEP extension {step.suffix or '(none)'!r} for {str(step)!r}; "
                               f"expected one of {', '.join(STEP_EXTENSIONS)}")
     if report is not None:
-        from .report import REPORT_EXTENSIONS
+        from .report.html import REPORT_EXTENSIONS
 
         if report.suffix.lower() not in REPORT_EXTENSIONS:
             raise OutputError(f"unsupported report extension {report.suffix or '(none)'!r} for {str(report)!r}; "
@@ -399,18 +404,18 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     writers: list[tuple[Path, Callable[[str], object]]] = [(output, fit.save)]
     if mesh is not None:
-        from .export import export_mesh
+        from .exchange.export import export_mesh
 
         solid = fit.to_mesh()
         writers.append((mesh, lambda tmp: export_mesh(solid, tmp)))
     if scad is not None:
-        from .export import export_scad
+        from .exchange.export import export_scad
 
         writers.append((scad, lambda tmp: export_scad(fit.tree, tmp)))
     if step is not None:
         writers.append((step, lambda tmp: fit.to_step(tmp)))
     if png is not None:
-        from .render import render_fit
+        from .report.render import render_fit
 
         pts = fit.scan_points
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
@@ -435,7 +440,7 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
 def _mesh(tree, output, resolution):
     from .csg.serialize import read_tree_json
     from .exceptions import ParameterError
-    from .export import export_mesh
+    from .exchange.export import export_mesh
 
     doc = read_tree_json(tree)
     if resolution:

@@ -295,8 +295,8 @@ def _assemble(data: Fitted, settings, output: OutputConfig, seed: int) -> Assemb
     seg = data.segmentation
     res = build_tree(seg.points, seg.normals, seg.segments, free=free, noise_sigma=data.pre.noise_sigma,
                      spacing=data.pre.spacing, config=cfg, seed=seed)
-    if cfg.snap:  # design intent (csgfit.snap): a step of the assembly, so the guard judges the snapped tree
-        from .snap import SnapConfig, snap_build
+    if cfg.snap:  # design intent (csgfit.assemble.snap): a step of the assembly, so the guard judges the snapped tree
+        from .assemble.snap import SnapConfig, snap_build
 
         res = snap_build(res, seg.points, noise_sigma=data.pre.noise_sigma, spacing=data.pre.spacing,
                          config=SnapConfig(cfg.snap_angle_deg, cfg.snap_grid, cfg.snap_cost_frac),

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import csgfit
-from csgfit.export import export_mesh
+from csgfit.exchange.export import export_mesh
 
 HERE = Path(__file__).resolve().parent
 

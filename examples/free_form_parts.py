@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import csgfit
-from csgfit.render import render_fit
+from csgfit.report.render import render_fit
 
 HERE = Path(__file__).resolve().parent
 IMAGES = HERE.parent / "docs" / "images"
@@ -28,7 +28,7 @@ def main() -> None:
         scan = HERE / f"{name}.ply"
         fit = csgfit.fit_primitives(scan, pipeline="default", seed=0, threads=2)
         fit.save(out / f"{name}.tree.json")
-        render_fit(csgfit.io.read_cloud(scan).points, fit.to_mesh(), IMAGES / f"{name}_fit.png", title=scan.name)
+        render_fit(csgfit.exchange.io.read_cloud(scan).points, fit.to_mesh(), IMAGES / f"{name}_fit.png", title=scan.name)
         doc = json.loads((out / f"{name}.tree.json").read_text())
         body = next(leaf for leaf in _leaves(doc["tree"]) if leaf.get("name") == "body")
         print(f"{name}: {fit.tree.n_primitives} primitives, {fit.tree.expression()}, verdict "

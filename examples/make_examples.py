@@ -1,10 +1,10 @@
-"""Regenerate the example scans in this folder from csgfit.scenes (seeded, so the files are reproducible).
+"""Regenerate the example scans in this folder from csgfit.synthetic.scenes (seeded, so the files are reproducible).
 
     .venv/bin/python examples/make_examples.py
 
 Each example is a synthetic part sampled with 20,000 area-uniform points and outward normals, written as a
 binary little-endian PLY with float32 x, y, z, nx, ny, nz (the layout of the public benchmark scans; 480 kB);
-``flange_scanned.ply`` is the flange as the virtual scanner sees it (``csgfit.scanner``, preset ``full_noisy``: six
+``flange_scanned.ply`` is the flange as the virtual scanner sees it (``csgfit.synthetic.scanner``, preset ``full_noisy``: six
 views with the part flipped once, range noise, registration error, 0.5 % stray points; random pose, mm), xyz only
 (float32 x, y, z; 240 kB).
 """
@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from csgfit._atomic import atomic_write
-from csgfit.scanner import SCANNER_PRESETS, virtual_scan
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 HERE = Path(__file__).resolve().parent
 #: file name -> (scene template, scene seed)
 EXAMPLES = {"flange.ply": ("flange", 0), "bracket.ply": ("l_bracket", 0), "plate_holes.ply": ("plate_holes", 5),
-            # parts whose body is one free-form supershape (csgfit.freeform_parts): a hex nut and a 5-point knob
+            # parts whose body is one free-form supershape (csgfit.synthetic.freeform_parts): a hex nut and a 5-point knob
             "hex_nut.ply": ("polygon_prism", 2010), "star_knob.ply": ("star_knob", 2001)}
 #: file name -> (scene template, scene seed, scanner preset): xyz-only scanner clouds
 SCANNED = {"flange_scanned.ply": ("flange", 0, "full_noisy")}

@@ -5,7 +5,7 @@ points, xyz only, random pose, mm) and write the README's picture.
 
 Writes ``OUT/flange_scanned.tree.json`` and docs/images/flange_scanned_fit.png (the drawing of ``csgfit --png``)
 and prints the tree, the verdict and each cylinder's radius and axis, beside the part's true dimensions
-(``csgfit.scenes.make_scene("flange", 0)``: disc radius 32.4, bore 9.41, four bolt holes 2.09 mm).
+(``csgfit.synthetic.scenes.make_scene("flange", 0)``: disc radius 32.4, bore 9.41, four bolt holes 2.09 mm).
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import csgfit
-from csgfit.render import render_fit
+from csgfit.report.render import render_fit
 
 HERE = Path(__file__).resolve().parent
 IMAGES = HERE.parent / "docs" / "images"
@@ -25,7 +25,7 @@ def main() -> None:
     scan = HERE / "flange_scanned.ply"
     fit = csgfit.fit_primitives(scan, pipeline="default", seed=0, threads=2)
     fit.save(out / "flange_scanned.tree.json")
-    render_fit(csgfit.io.read_cloud(scan).points, fit.to_mesh(), IMAGES / "flange_scanned_fit.png",
+    render_fit(csgfit.exchange.io.read_cloud(scan).points, fit.to_mesh(), IMAGES / "flange_scanned_fit.png",
                title=f"{scan.name} (xyz only, 6 views)", units="mm")
     print(f"{fit.tree.n_primitives} primitives, {fit.tree.expression()}, verdict {fit.metrics['verdict']}, "
           f"cd {fit.metrics['cd']:.4f}")

@@ -80,7 +80,7 @@ _COMMON_PRE = {
     "normal_k": _int(30, 3, 200, "neighbours for normal estimation (existing normals are kept)"),
 }
 
-#: Design intent (csgfit.snap), a step of both assembly stages; sigma: the scan's noise (the estimate, or the
+#: Design intent (csgfit.assemble.snap), a step of both assembly stages; sigma: the scan's noise (the estimate, or the
 #: points' robust scatter about the tree when larger).
 _SNAP = {
     "plane_holes": _bool(True, "round gaps in a face's points (holes whose wall the scanner barely saw) become "

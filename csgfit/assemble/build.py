@@ -50,7 +50,7 @@ class BuildConfig:
     check (0: off); cell_frames: frames that also get cell-decomposition boxes; plane_holes: round gaps in
     the faces become hole walls (:mod:`csgfit.assemble.holes`); join_bores: bores whose seen walls stop short
     of each other are joined through the unseen stretch (:func:`csgfit.assemble.holes.bore_joins`); snap, snap_angle_deg,
-    snap_grid, snap_cost_frac: design intent after the build (:mod:`csgfit.snap`, applied by the stage).
+    snap_grid, snap_cost_frac: design intent after the build (:mod:`csgfit.assemble.snap`, applied by the stage).
     """
 
     epsilon_frac: float | str = _D["epsilon_frac"]
@@ -341,7 +341,7 @@ def hull_tree(points, max_planes: int = 32):
     """
     import trimesh
 
-    from ..primitives import Primitive
+    from ..csg.primitives import Primitive
     from ..csg.tree import CSGTree
 
     P = np.asarray(points, float)
@@ -480,7 +480,7 @@ def _coincident_primitives(tree, mesh, diag) -> set:
 
 
 def _leaf(c: Candidate, points, diag, factor: float = 1.0, kd=None):
-    from ..primitives import Primitive
+    from ..csg.primitives import Primitive
     from ..csg.tree import CSGTree
 
     prim = c.primitive if c.primitive is not None else _to_prim(c)

@@ -25,7 +25,7 @@ from ..geometry import frame_from_axis
 from ..fit import BOX_SHAPE, CYLINDER_SHAPE, SPHERE_SHAPE, Start
 from .cells import cell_boxes
 from .solids import Candidate, box_candidate, merge_offsets, open_cavity
-from ..primitives import Primitive
+from ..csg.primitives import Primitive
 from .surfaces import (ALIGN_COS, ConeSurface, CylinderSurface, PlaneSurface, SphereSurface, Surfaces,
                        TorusSurface, dominant_frames, surfaces_from_segments)
 
@@ -72,7 +72,7 @@ def generate_candidates(points, surfaces: Surfaces, frames, *, tol: float, free=
 
 
 def candidate_from_primitive(prim, role: int, stats=None, source: str = "free") -> Candidate:
-    """Wrap a fitted :class:`~csgfit.primitives.Primitive` as a search candidate."""
+    """Wrap a fitted :class:`~csgfit.csg.primitives.Primitive` as a search candidate."""
     kind = prim.kind if prim.kind in ("box", "cylinder", "sphere", "cone", "torus") else "supershape"
     return Candidate(kind, int(role), np.asarray(prim.shape, float), np.asarray(prim.matrix, float),
                      np.asarray(prim.translation, float), np.asarray(prim.scale, float), source, fit=stats,

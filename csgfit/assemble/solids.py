@@ -8,7 +8,7 @@ import numpy as np
 
 from regpn import supershape as ss
 
-from .. import revolved
+from ..csg import revolved
 from ..fit import BOX_SHAPE, Start
 
 __all__ = ["Candidate", "box_candidate", "merge_offsets", "open_cavity"]

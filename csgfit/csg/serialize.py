@@ -1,8 +1,8 @@
 """tree.json version 2: write and read a CSG tree with its provenance (version-1 files read as well).
 
 Version 2 added the cone and torus leaf types (params ``taper`` / ``tube``) and two informational fields per
-leaf: ``dims`` (named dimensions in scan units, :meth:`~csgfit.primitives.Primitive.dimensions`) and
-``description`` (:func:`csgfit.describe.describe`); a version-1 document is a valid version-2 document apart
+leaf: ``dims`` (named dimensions in scan units, :meth:`~csgfit.csg.primitives.Primitive.dimensions`) and
+``description`` (:func:`csgfit.report.describe.describe`); a version-1 document is a valid version-2 document apart
 from its version number.
 
 Layout (ARCHITECTURE.md; schema in ``csgfit/schemas/tree.schema.json``)::

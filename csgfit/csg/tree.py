@@ -1,6 +1,6 @@
 """CSG trees of posed supershape primitives, stored in a ``networkx.DiGraph``.
 
-Nodes are integers. A leaf node carries ``primitive`` (:class:`~csgfit.primitives.Primitive`) and
+Nodes are integers. A leaf node carries ``primitive`` (:class:`~csgfit.csg.primitives.Primitive`) and
 ``fit`` (:class:`FitStats` or None); an inner node carries ``op`` in :data:`OPS`. Edges point from a
 parent to its children and carry ``order`` (0, 1, ...): for ``difference`` the first child is the
 solid and the others are subtracted from it.
@@ -18,7 +18,7 @@ import networkx as nx
 import numpy as np
 
 from ..exceptions import ParameterError
-from ..primitives import Primitive
+from .primitives import Primitive
 
 __all__ = ["CSGTree", "FitStats", "OPS"]
 

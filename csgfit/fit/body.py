@@ -215,8 +215,8 @@ def is_template_like(prim) -> bool:
     """True when a fitted body is what an exact candidate already is: a box (a sharp square section on a prism
     profile), a cylinder (a circle on a prism profile) or a sphere / ellipsoid (a circle on a dome profile). The
     exact kind is then the better answer (parametric, analytic in CAD), so the body is not offered."""
-    from ..describe import profile_kind, section_kind
-    from ..primitives import exact_kind
+    from ..report.describe import profile_kind, section_kind
+    from ..csg.primitives import exact_kind
 
     if exact_kind(prim) is not None:
         return True
@@ -362,7 +362,7 @@ def _symmetry_starts(m: int, phase: float, R, centre, scale, radius: float, pred
     given), turned so that their corners /
     points meet the measured ones and sized so that their outer radius is the outline's (a star's points
     reach 2-3 x its valleys: sized by the bounding box it would start twice too large)."""
-    from ..freeform_parts import polygon_params
+    from regpn.polygon import polygon_params
 
     turn = phase - np.pi / m
     c, s = np.cos(turn), np.sin(turn)

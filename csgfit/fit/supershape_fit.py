@@ -43,7 +43,7 @@ class Start:
 
 @dataclass(frozen=True)
 class FitResult:
-    """A refined primitive: the :class:`csgfit.primitives.Primitive`, its :class:`FitStats`, the winning
+    """A refined primitive: the :class:`csgfit.csg.primitives.Primitive`, its :class:`FitStats`, the winning
     start's source, the robust cost and the number of residual evaluations of all starts together."""
 
     primitive: object
@@ -280,8 +280,8 @@ def radial_residual(points, prim: Start) -> np.ndarray:
 
 
 def to_primitive(fit: Start, name: str = ""):
-    """Build a :class:`csgfit.primitives.Primitive` from a fitted start."""
-    from ..primitives import Primitive, quaternion_from_matrix
+    """Build a :class:`csgfit.csg.primitives.Primitive` from a fitted start."""
+    from ..csg.primitives import Primitive, quaternion_from_matrix
 
     quat = np.asarray(quaternion_from_matrix(_proper(fit.rotation)), dtype=np.float64)
     return Primitive(shape=np.asarray(fit.shape, float).copy(), translation=np.asarray(fit.translation, float).copy(),

@@ -14,7 +14,7 @@ from pipelines.schema import defaults
 from regpn.threads import budget
 
 from csgfit.exceptions import InvalidCloudError
-from csgfit.validation import check_cloud
+from csgfit.exchange.validation import check_cloud
 from csgfit.preprocess.normals import estimate_normals, local_planes
 
 __all__ = ["PreprocessConfig", "Preprocessed", "preprocess"]

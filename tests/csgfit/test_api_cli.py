@@ -17,7 +17,7 @@ from csgfit.cli import main
 from csgfit.csg.evaluate import mesh_of
 from csgfit.csg.serialize import loads_tree_json
 from csgfit.exceptions import ConfigError, CsgfitError
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 N_POINTS = 10000
 # (kind, scene seed, scan kwargs, primitives, max cd, min IoU). cd: symmetric point-to-point Chamfer on
@@ -119,7 +119,7 @@ def test_points_without_normals_and_overrides():
 # ------------------------------------------------------------------------------------------------ CLI
 @pytest.fixture(scope="module")
 def scan_file(tmp_path_factory):
-    from csgfit.io import write_cloud
+    from csgfit.exchange.io import write_cloud
 
     _, pts, nrm = _scan("plate_holes", 0, {})
     path = tmp_path_factory.mktemp("scan") / "plate.ply"

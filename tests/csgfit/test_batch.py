@@ -8,8 +8,8 @@ import pytest
 
 from csgfit.batch import fit_batch, find_scans
 from csgfit.exceptions import ConfigError, InputFileError
-from csgfit.io import write_cloud
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.exchange.io import write_cloud
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 
 @pytest.fixture(scope="module")

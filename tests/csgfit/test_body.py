@@ -7,10 +7,10 @@ import pytest
 from csgfit import fit_primitives
 from csgfit.fit.body import (body_indices, extrusion_frame, fit_body, orthogonal_planes_only, section_centre,
                              symmetry_count, without_bosses)
-from csgfit.freeform_parts import polygon_params
+from regpn.polygon import polygon_params
 from csgfit.geometry import sample_surface
-from csgfit.primitives import Primitive
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.csg.primitives import Primitive
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 POSE = np.array([[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]])  # a rotation
 

@@ -10,7 +10,7 @@ from csgfit.csg.evaluate import mesh_of
 from csgfit.assemble.labels import base_epsilon, labelled_samples
 from csgfit.assemble.search import (_search_component, apply_sequence, box_components, merge_samples, overlap_components,
                                     pack_columns, search)
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.synthetic.scenes import make_scene, scan_scene
 from csgfit.segmentation import segment
 
 
@@ -145,7 +145,7 @@ def test_build_tree_plate_with_hole(plate):
 
 
 def test_build_without_segments_still_gives_a_valid_solid():
-    from csgfit.primitives import Primitive
+    from csgfit.csg.primitives import Primitive
 
     sphere = Primitive.sphere((1.0, 2.0, 3.0), 5.0).to_trimesh(64, 32)
     pts, nrm = scan_scene(sphere, 3000, seed=0)
@@ -214,7 +214,7 @@ def test_eight_boxes_in_eight_orientations_each_get_a_frame():
 
     import csgfit
     from csgfit.csg.tree import CSGTree
-    from csgfit.primitives import Primitive
+    from csgfit.csg.primitives import Primitive
 
     rng = np.random.default_rng(3)
     boxes = [Primitive.box(((i % 4) * 30.0, (i // 4) * 30.0, 0.0), rng.uniform(10, 18, 3),

@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 from csgfit.cli import main
 from csgfit.csg import loads_tree_json
 from csgfit.exceptions import CsgfitError
-from csgfit.io import write_cloud
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.exchange.io import write_cloud
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 CSGFIT = [sys.executable, "-m", "csgfit.cli"]
 
@@ -170,8 +170,8 @@ SIGINT_MOMENTS = {  # id -> (moment, exit code, files left in the output folder)
     "stage-segmentation": ("stage:segmentation", 130, []),
     "stage-fit": ("stage:fit", 130, []),
     "stage-assemble": ("stage:assemble", 130, []),
-    "writing-outputs": ("call:csgfit.export:export_mesh", 130, []),      # tree.json's temporary file exists
-    "outputs-written-none-moved": ("return:csgfit.render:render_fit", 130, []),
+    "writing-outputs": ("call:csgfit.exchange.export:export_mesh", 130, []),      # tree.json's temporary file exists
+    "outputs-written-none-moved": ("return:csgfit.report.render:render_fit", 130, []),
     # the moves are one step: once one output is moved, the others follow, then the Ctrl-C is answered
     # (before, a Ctrl-C between two moves left tree.json alone in place)
     "outputs-being-moved": ("rename:2", 130, OUTPUTS),

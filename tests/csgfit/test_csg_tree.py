@@ -10,7 +10,7 @@ import pytest
 from csgfit.csg import (CSGTree, FitStats, InputSummary, dumps_tree_json, evaluate, load_schema, mesh_of,
                         read_tree_json, write_tree_json)
 from csgfit.exceptions import CsgfitError, InputFileError, ParameterError, TreeFormatError
-from csgfit.primitives import Primitive
+from csgfit.csg.primitives import Primitive
 
 
 def _box(c, size, **kw):

@@ -6,9 +6,9 @@ import pytest
 
 from csgfit.csg import CSGTree, mesh_of
 from csgfit.exceptions import CsgfitError, OutputError, ParameterError
-from csgfit.export import MESH_FORMATS, export_mesh
-from csgfit.primitives import Primitive
-from csgfit.render import render_fit, render_points
+from csgfit.exchange.export import MESH_FORMATS, export_mesh
+from csgfit.csg.primitives import Primitive
+from csgfit.report.render import render_fit, render_points
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_render_fit_shades_the_solid_and_colours_the_deviation(plate_mesh, tmp_p
 
 
 def test_shaded_image_shows_a_hole_from_above(plate_mesh):
-    from csgfit.render import shaded_image
+    from csgfit.report.render import shaded_image
 
     img = shaded_image(plate_mesh, azim=0.0, elev=89.9, size=200)
     assert img.shape == (200, 200, 3) and 0.0 <= img.min() and img.max() <= 1.0

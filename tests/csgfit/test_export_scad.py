@@ -12,8 +12,9 @@ import pytest
 
 from csgfit.csg import CSGTree, mesh_of
 from csgfit.exceptions import OutputError, ParameterError
-from csgfit.export import exact_kind, export_scad, scad_program
-from csgfit.primitives import Primitive
+from csgfit.csg.primitives import exact_kind
+from csgfit.exchange.export import export_scad, scad_program
+from csgfit.csg.primitives import Primitive
 
 POSE = ([0.95, 0.2, 0.1, -0.2], [1.0, 2.0, 3.0])
 

@@ -21,12 +21,12 @@ import pytest
 
 from csgfit.csg import CSGTree, mesh_of
 from csgfit.exceptions import OutputError, ParameterError
-from csgfit.primitives import Primitive
+from csgfit.csg.primitives import Primitive
 
 if not os.environ.get("CI"):
     pytest.importorskip("OCP", reason="STEP export needs the cad extra (cadquery-ocp-novtk)")
 
-from csgfit.step import export_step, primitive_solid, read_step, solid_check, tree_solid  # noqa: E402
+from csgfit.exchange.step import export_step, primitive_solid, read_step, solid_check, tree_solid  # noqa: E402
 
 POSE = ([0.95, 0.2, 0.1, -0.2], [1.0, 2.0, 3.0])  # an arbitrary rotation (normalised) and translation
 
@@ -178,18 +178,12 @@ def test_step_errors(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_export_step_reachable_from_export_module():
-    from csgfit import export
-
-    assert export.export_step is export_step
-
-
 def test_occ_is_imported_lazily():
-    """No module-level OCP import in csgfit.step or csgfit.export (``import csgfit`` stays fast)."""
+    """No module-level OCP import in csgfit.exchange.step or csgfit.exchange.export (``import csgfit`` stays fast)."""
     import ast
     import inspect
 
-    from csgfit import export, step
+    from csgfit.exchange import export, step
 
     for module in (step, export):
         tree = ast.parse(inspect.getsource(module))

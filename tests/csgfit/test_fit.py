@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from csgfit.csg.tree import FitStats
 from csgfit.fit import BOX_SHAPE, CYLINDER_SHAPE, SPHERE_SHAPE, fit_primitive, fit_starts
-from csgfit.primitives import Primitive
+from csgfit.csg.primitives import Primitive
 from regpn import supershape as ss
 from regpn.params import TEMPLATES
 

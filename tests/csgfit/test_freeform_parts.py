@@ -1,13 +1,14 @@
-"""Parts whose body is one free-form supershape (csgfit.freeform_parts) as csgfit.scenes kinds."""
+"""Parts whose body is one free-form supershape (csgfit.synthetic.freeform_parts) as csgfit.synthetic.scenes kinds."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from csgfit.csg.evaluate import is_solid
-from csgfit.describe import describe, section_kind
-from csgfit.freeform_parts import FREEFORM_KINDS, FREEFORM_PRIMITIVES, body_symmetry, polygon_params
-from csgfit.scenes import SCENE_KINDS, make_scene, random_scene
+from csgfit.report.describe import describe, section_kind
+from csgfit.synthetic.freeform_parts import FREEFORM_KINDS, FREEFORM_PRIMITIVES, body_symmetry
+from regpn.polygon import polygon_params
+from csgfit.synthetic.scenes import SCENE_KINDS, make_scene, random_scene
 
 WORDS = {"polygon_prism": "prism", "star_knob": "star prism", "gear_disc": "gear-like prism",
          "rounded_plate": "rounded rectangular prism", "superellipsoid_block": "block with rounded edges",

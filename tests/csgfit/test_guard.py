@@ -13,8 +13,8 @@ from csgfit.api import fit_primitives
 from csgfit.assemble.guard import WORSE_THAN_HULL_FLOOR, FitCheck, check_fit, verdict
 from csgfit.csg.tree import CSGTree
 from csgfit.exceptions import FitWarning
-from csgfit.primitives import Primitive
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.csg.primitives import Primitive
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 
 def _reach(mesh, points) -> float:
@@ -86,7 +86,7 @@ def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
 @pytest.mark.parametrize("strict", [False, True])
 def test_cli_shows_the_verdict_and_strict_makes_a_fallback_exit_9(monkeypatch, tmp_path, capsys, strict):
     from csgfit.cli import main
-    from csgfit.io import write_cloud
+    from csgfit.exchange.io import write_cloud
 
     pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
     scan = tmp_path / "scan.ply"
@@ -124,7 +124,7 @@ def test_a_correct_solid_of_a_part_seen_from_above_is_not_worse_than_the_hull():
     # nothing was scanned, and the hull's flat cap under the lowest points is nearer to the scan. Measured on the
     # benchmark's rounded block: 1.07 x the hull, above the 0.01 floor (benchmarks/scans.py, 08c3997).
     from csgfit.assemble.guard import WORSE_THAN_HULL_RATIO
-    from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+    from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
 
     part = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     part.apply_scale((30.0, 20.0, 12.0))  # an ellipsoid: convex, rounded underside
@@ -140,7 +140,7 @@ def test_a_correct_solid_of_a_part_seen_from_above_is_not_worse_than_the_hull():
 
 def _box_view(views: int, seed: int = 3):
     """A 60 x 40 x 30 mm box through the virtual scanner (no noise), with the box's exact outward normals."""
-    from csgfit.scanner import ScannerConfig, virtual_scan
+    from csgfit.synthetic.scanner import ScannerConfig, virtual_scan
 
     box = trimesh.creation.box((60.0, 40.0, 30.0))
     scan = virtual_scan(box, ScannerConfig(views=views, flip=False, points=6000, random_pose=False), seed=seed)
@@ -249,7 +249,7 @@ def _plate_from_above(width, depth, thick, bore_r):
     import open3d as o3d
 
     from csgfit.geometry import raycasting_scene
-    from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+    from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
 
     plate = trimesh.creation.box((width, depth, thick))
     bore = trimesh.creation.cylinder(radius=bore_r, height=4.0 * thick, sections=96)
@@ -304,7 +304,7 @@ def test_an_unseen_bore_wall_is_no_extra_material():
 
 def test_poor_reasons_name_each_missed_bound():
     from csgfit.assemble.guard import poor_reasons
-    from csgfit.report import _verdict
+    from csgfit.report.html import _verdict
 
     good = {"verdict": "good", "coverage": 0.99, "scan_to_fit": 0.001, "surface_to_scan": 0.004,
             "surface_to_scan_limit": 0.012}

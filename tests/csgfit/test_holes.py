@@ -9,8 +9,8 @@ import trimesh
 
 from csgfit.assemble.holes import hole_wall, plane_holes
 from csgfit.assemble.surfaces import PlaneSurface
-from csgfit.scanner import SCANNER_PRESETS, virtual_scan
-from csgfit.scenes import make_scene, posed_tree
+from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
+from csgfit.synthetic.scenes import make_scene, posed_tree
 
 
 def _faces(points, normal, offsets, tol):
@@ -152,7 +152,7 @@ def test_a_scanned_pipe_tee_comes_back_with_its_bores_through():
     # in the middle (IoU 0.515, 5 primitives, verdict good); joined: measured IoU 0.988, CD 0.0024, 4 primitives
     from csgfit import fit_primitives
     from csgfit.metrics import volumetric_iou
-    from csgfit.scanner import ScannerConfig
+    from csgfit.synthetic.scanner import ScannerConfig
 
     scene = make_scene("pipe_tee", 7005)
     scan = virtual_scan(scene.mesh, ScannerConfig(views=6, diag_mm=100.0, noise_frac=0.0005, registration_frac=0.0005,

@@ -1,4 +1,4 @@
-"""csgfit.io and csgfit._atomic: a generated corpus of bad files, round trips, atomic writes, fuzzing."""
+"""csgfit.exchange.io and csgfit._atomic: a generated corpus of bad files, round trips, atomic writes, fuzzing."""
 from __future__ import annotations
 
 import os
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from csgfit._atomic import atomic_save, atomic_write, atomic_write_text
 from csgfit.exceptions import (CsgfitError, EmptyCloudError, InputFileError, InvalidCloudError, OutputError,
                                ParameterError)
-from csgfit.io import SUPPORTED_EXTENSIONS, Cloud, read_cloud, write_cloud
+from csgfit.exchange.io import SUPPORTED_EXTENSIONS, Cloud, read_cloud, write_cloud
 
 RNG = np.random.default_rng(0)
 POINTS = RNG.normal(size=(50, 3))
@@ -141,7 +141,7 @@ def test_unreadable_file_reported(tmp_path, monkeypatch):
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr("csgfit.io.open", denied, raising=False)
+    monkeypatch.setattr("csgfit.exchange.io.open", denied, raising=False)
     with pytest.raises(InputFileError) as info:
         read_cloud(path)
     assert_one_line(info.value, ["scan.ply", "cannot read", "Permission denied"])
@@ -234,7 +234,7 @@ def test_signalling_nan_in_binary_ply_is_read_as_nan_without_a_warning(tmp_path)
     # widened; the reader keeps it as NaN and the validation rejects it in one line
     import warnings
 
-    from csgfit.validation import check_cloud
+    from csgfit.exchange.validation import check_cloud
 
     rows = np.arange(36, dtype=">f4").reshape(12, 3)
     body = bytearray(rows.tobytes())

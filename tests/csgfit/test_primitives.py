@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from csgfit.exceptions import ParameterError
-from csgfit.primitives import BOX_EXPONENT, KIND_PARAMS, Primitive, kind_params, quaternion_from_matrix
+from csgfit.csg.primitives import BOX_EXPONENT, KIND_PARAMS, Primitive, kind_params, quaternion_from_matrix
 from regpn import supershape as ss
 
 RNG_SEED = 1234
@@ -207,7 +207,7 @@ def test_invalid_constructor_values():
     ([4, 2, 2, 2, 4, 2, 2, 2, 1, 1], [3, 3, 2], "ellipsoid, diameters 6.00 x 6.00 x 4.00"),
 ])
 def test_description_reads_the_shape_from_its_curves(shape, scale, text):
-    from csgfit.describe import describe
+    from csgfit.report.describe import describe
 
     prim = Primitive(np.array(shape, float), [0, 0, 0], None, scale, "supershape")
     assert describe(prim).startswith(text)

@@ -1,4 +1,4 @@
-"""The HTML report (csgfit.report): page content, determinism, the embedded picture, the CLI's --report."""
+"""The HTML report (csgfit.report.html): page content, determinism, the embedded picture, the CLI's --report."""
 from __future__ import annotations
 
 import base64
@@ -18,9 +18,9 @@ from csgfit.csg import CSGTree, mesh_of
 from csgfit.csg.serialize import InputSummary
 from csgfit.csg.tree import FitStats
 from csgfit.exceptions import OutputError
-from csgfit.primitives import Primitive
-from csgfit.render import render_fit, render_fit_png
-from csgfit.report import dimensions, report_html
+from csgfit.csg.primitives import Primitive
+from csgfit.report.render import render_fit, render_fit_png
+from csgfit.report.html import dimensions, report_html
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
@@ -68,7 +68,7 @@ def _lines(text):
 @pytest.fixture(scope="module")
 def scan_file(tmp_path_factory):
     """The demo flange at a fifth of its points: the same six-cylinder tree in well under a second."""
-    from csgfit.io import read_cloud, write_cloud
+    from csgfit.exchange.io import read_cloud, write_cloud
 
     c = read_cloud(EXAMPLES / "flange.ply")
     path = tmp_path_factory.mktemp("scan") / "flange_small.ply"
@@ -99,7 +99,7 @@ def test_page_parses_and_shows_the_fit(fit, page):
     assert len(tree_rows) == len(fit.tree.graph) == 7  # one row per node: difference + six cylinders
     assert tree_rows[0][0] == "difference"
     assert [r[0] for r in tree_rows[1:]] == ["cylinder"] * 6
-    assert tree_rows[1][1].startswith("cylinder, diameter 64.8")  # what it is (csgfit.describe)
+    assert tree_rows[1][1].startswith("cylinder, diameter 64.8")  # what it is (csgfit.report.describe)
     assert tree_rows[1][2].startswith("⌀ 64.8") and "height 9.6" in tree_rows[1][2]
     assert "axis (0.000, 0.000, 1.000)" in tree_rows[1][3]
     assert [int(r[4]) for r in tree_rows[1:]] == [s.points for s in fit.tree.fit_stats()]
@@ -204,12 +204,12 @@ def test_cli_writes_the_report_with_the_other_outputs(tmp_path, scan_file, capsy
 
 
 def test_cli_a_failed_report_leaves_no_output(tmp_path, scan_file, capsys, monkeypatch):
-    import csgfit.report
+    import csgfit.report.html
 
     def broken(*args, **kwargs):
         raise RuntimeError("broken page")
 
-    monkeypatch.setattr(csgfit.report, "report_html", broken)
+    monkeypatch.setattr(csgfit.report.html, "report_html", broken)
     code = main([str(scan_file), "-o", str(tmp_path / "tree.json"), "--report", str(tmp_path / "r.html"), "-q"])
     err = capsys.readouterr().err
     assert code == 1 and len(_lines(err)) == 1 and "broken page" in err

@@ -7,7 +7,7 @@ import pytest
 from csgfit import fit_primitives
 from csgfit.csg import CSGTree, mesh_of
 from csgfit.geometry import sample_surface
-from csgfit.primitives import Primitive
+from csgfit.csg.primitives import Primitive
 from csgfit.segmentation import segment
 from csgfit.segmentation.shapes import distances_and_alignment, revolution_axis, torus_from_lines
 

@@ -10,8 +10,8 @@ import pytest
 from csgfit import fit_primitives
 from csgfit.csg.evaluate import mesh_of
 from csgfit.metrics import evaluate_prediction
-from csgfit.scanner import SCANNER_PRESETS, virtual_scan
-from csgfit.scenes import make_scene, posed_tree, scan_scene
+from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
+from csgfit.synthetic.scenes import make_scene, posed_tree, scan_scene
 
 # (kind, scene seed, scanner preset, primitives, max CD_norm, min IoU, verdict); measured at 20,000 points, seed 0:
 CASES = [

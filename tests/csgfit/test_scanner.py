@@ -9,7 +9,7 @@ import trimesh
 
 from csgfit.exceptions import ParameterError
 from csgfit.geometry import surface_distance
-from csgfit.scanner import SCANNER_PRESETS, ScannerConfig, part_pose, scanner_preset, virtual_scan
+from csgfit.synthetic.scanner import SCANNER_PRESETS, ScannerConfig, part_pose, scanner_preset, virtual_scan
 
 _STILL = dict(random_pose=False)
 
@@ -205,8 +205,8 @@ def test_preset_lookup_and_seed_errors():
 
 
 def test_write_scene_with_a_scanner(tmp_path):
-    from csgfit.io import read_cloud
-    from csgfit.scenes import make_scene, posed_tree, write_scene
+    from csgfit.exchange.io import read_cloud
+    from csgfit.synthetic.scenes import make_scene, posed_tree, write_scene
 
     scene = make_scene("box", 3, n_theta=32, n_phi=16)
     folder = write_scene(scene, tmp_path, n_points=3000, scanner=SCANNER_PRESETS["full_noisy"])
@@ -223,7 +223,7 @@ def test_write_scene_with_a_scanner(tmp_path):
 
 def test_make_scenes_with_the_scanner_writes_xyz_scans_in_mm(tmp_path):
     from csgfit.cli import main
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
 
     from scipy.spatial import ConvexHull
     from scipy.spatial.distance import pdist

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from csgfit.exceptions import ParameterError
-from csgfit.scenes import SCENE_KINDS, SCENE_PRIMITIVES, make_scene, random_scene, scan_scene, write_scenes
+from csgfit.synthetic.scenes import SCENE_KINDS, SCENE_PRIMITIVES, make_scene, random_scene, scan_scene, write_scenes
 
 
 def _distance_to(mesh, pts):
@@ -133,7 +133,7 @@ def test_scan_argument_errors(flange, kwargs):
 
 def test_write_scenes_folder(tmp_path):
     from csgfit.csg import mesh_of, read_tree_json
-    from csgfit.io import read_cloud
+    from csgfit.exchange.io import read_cloud
 
     folders = write_scenes(2, 7, tmp_path / "bench", n_points=3000, noise=0.002, progress=False)
     assert len(folders) == 2 and len({f.name for f in folders}) == 2

@@ -201,7 +201,7 @@ def test_left_over_points_become_free_segments():
 
 
 def test_invalid_input_raises_typed_errors():
-    # the one cloud validator (csgfit.validation.check_cloud) guards the preprocessing too
+    # the one cloud validator (csgfit.exchange.validation.check_cloud) guards the preprocessing too
     cloud = np.random.default_rng(0).normal(size=(100, 3))
     with pytest.raises(InvalidCloudError, match="points") as err:
         segment(np.zeros((100, 2)))
@@ -354,7 +354,7 @@ def test_scanned_part_whose_spanning_tree_went_wrong_keeps_outward_normals():
 
     from csgfit.geometry import raycasting_scene
     from csgfit.metrics import load_mesh
-    from csgfit.scanner import scanner_preset, virtual_scan
+    from csgfit.synthetic.scanner import scanner_preset, virtual_scan
 
     path = BENCH / "114" / "mesh.off"
     if not path.exists():

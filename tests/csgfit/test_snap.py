@@ -1,4 +1,4 @@
-"""Design intent (csgfit.snap): exact axes, equal radii and grid dimensions, each only when the scan allows it."""
+"""Design intent (csgfit.assemble.snap): exact axes, equal radii and grid dimensions, each only when the scan allows it."""
 from __future__ import annotations
 
 import json
@@ -12,9 +12,9 @@ import csgfit
 from csgfit.cli import main
 from csgfit.csg.serialize import loads_tree_json
 from csgfit.csg.tree import CSGTree
-from csgfit.primitives import Primitive
-from csgfit.scenes import make_scene, scan_scene
-from csgfit.snap import SnapConfig, design_grid, snap_tree
+from csgfit.csg.primitives import Primitive
+from csgfit.synthetic.scenes import make_scene, scan_scene
+from csgfit.assemble.snap import SnapConfig, design_grid, snap_tree
 
 SIGMA = 0.02  # mm, the test scans' noise
 
@@ -191,7 +191,7 @@ def test_a_large_tree_failing_its_snap_check_goes_back_at_once(monkeypatch):
     one-by-one trials cost a whole evaluation each: 32 s on the scanned cow)."""
     import csgfit.assemble.build as build_mod
     from csgfit.assemble.build import BuildResult
-    from csgfit.snap import MAX_UNDO_TRIALS, snap_build
+    from csgfit.assemble.snap import MAX_UNDO_TRIALS, snap_build
 
     rng = np.random.default_rng(0)
     boxes = [Primitive.box((12.0 * i + 0.013, 0.011, 3.009), (10.02, 9.98, 6.013), TILT) for i in range(10)]

@@ -12,7 +12,7 @@ from pipelines.schema import OUTPUT, STAGES as SCHEMA_STAGES, defaults
 
 from csgfit import stages
 from csgfit.api import fit_primitives
-from csgfit.scenes import make_scene, scan_scene
+from csgfit.synthetic.scenes import make_scene, scan_scene
 
 #: Two pipelines that together select every registered stage once.
 _RUNS = {

@@ -1,4 +1,4 @@
-"""csgfit.validation guards and csgfit.exceptions: bad clouds and options give typed one-line errors."""
+"""csgfit.exchange.validation guards and csgfit.exceptions: bad clouds and options give typed one-line errors."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 from csgfit import exceptions as ex
 from csgfit.exceptions import (ConfigError, CsgfitError, EmptyCloudError, InvalidCloudError, ParameterError)
-from csgfit.io import read_cloud, write_cloud
-from csgfit.validation import (check_choice, check_cloud, check_in_range, check_points_shape, check_positive)
+from csgfit.exchange.io import read_cloud, write_cloud
+from csgfit.exchange.validation import (check_choice, check_cloud, check_in_range, check_points_shape, check_positive)
 
 RNG = np.random.default_rng(7)
 SPHERE = RNG.normal(size=(200, 3))

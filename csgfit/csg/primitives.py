@@ -4,7 +4,7 @@ All shape math is :mod:`regpn.supershape`'s; this module only moves points betwe
 the primitive's local frame, ``local = R^T (p - t) / s``, and back, ``p = R (s * local) + t``.
 
 Cones (frustums) and tori are not supershapes: their ``shape`` is one parameter (cone taper, torus tube
-ratio) and their unit shapes live in :mod:`csgfit.revolved`.
+ratio) and their unit shapes live in :mod:`csgfit.csg.revolved`.
 
 Boxes, cylinders, spheres and rounded boxes are supershapes with fixed symmetry numbers and
 exponents (:data:`KIND_PARAMS`). Box-like shapes use the bounded exponent
@@ -27,8 +27,8 @@ from regpn.params import ParameterError as _RegpnParameterError
 from regpn.params import validate_params
 
 from . import revolved
-from .exceptions import ParameterError
-from .geometry import rotation_to_axis
+from ..exceptions import ParameterError
+from ..geometry import rotation_to_axis
 
 __all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "EXACT_EXPONENT", "DEFAULT_RESOLUTION", "kind_params",
            "exact_kind",
@@ -106,7 +106,7 @@ class Primitive:
     ----------
     shape : ndarray (10,) or (1,)
         Supershape parameters [m, n1, n2, n3, M, N1, N2, N3, a, b]; for a cone [taper], a torus [tube]
-        (:mod:`csgfit.revolved`).
+        (:mod:`csgfit.csg.revolved`).
     translation : ndarray (3,)
         World position of the local origin.
     rotation : ndarray (4,)
@@ -264,7 +264,7 @@ class Primitive:
     # ------------------------------------------------------------------ inside tests
     def inside_outside(self, points):
         """F of :func:`regpn.supershape.inside_outside` in the local frame (> 0 inside); cones and tori:
-        :func:`csgfit.revolved.inside_outside`.
+        :func:`csgfit.csg.revolved.inside_outside`.
 
         Shapes: points (..., 3) -> (...).
         """
@@ -353,7 +353,7 @@ class Primitive:
 
     def volume(self) -> float:
         """Exact volume of the posed shape: ``regpn.supershape.volume`` (cones, tori:
-        :func:`csgfit.revolved.unit_volume`) times sx * sy * sz."""
+        :func:`csgfit.csg.revolved.unit_volume`) times sx * sy * sz."""
         if self.kind in revolved.REVOLVED_KINDS:
             return revolved.unit_volume(self.kind, self.shape[0]) * float(np.prod(self.scale))
         return float(ss.volume(self.shape)) * float(np.prod(self.scale))
@@ -390,7 +390,7 @@ class Primitive:
     def to_dict(self) -> dict[str, Any]:
         """tree.json leaf: ``{"type", "name", "params": {m: .., ...}, "pose": {translation, quaternion, scale}}``
         (cones: ``params {"taper"}``, tori: ``{"tube"}``), with the informational ``dims`` (exact kinds) and
-        ``description`` (:func:`csgfit.describe.describe`), which :meth:`from_dict` ignores."""
+        ``description`` (:func:`csgfit.report.describe.describe`), which :meth:`from_dict` ignores."""
         names = (revolved.PARAM[self.kind],) if self.kind in revolved.REVOLVED_KINDS else PARAM_NAMES
         out: dict[str, Any] = {
             "type": self.kind,
@@ -401,7 +401,7 @@ class Primitive:
         }
         if self.kind in _DIMENSIONED_KINDS:
             out["dims"] = self.dimensions()
-        from .describe import describe
+        from ..report.describe import describe
 
         out["description"] = describe(self)
         if self.name:

@@ -15,8 +15,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ._atomic import atomic_save
-from .exceptions import OutputError, ParameterError
+from .._atomic import atomic_save
+from ..exceptions import OutputError, ParameterError
 
 __all__ = ["render_fit", "render_fit_png", "render_points", "shaded_image", "IMAGE_FORMATS"]
 
@@ -112,7 +112,7 @@ def shaded_image(mesh, azim: float, elev: float, lo=None, hi=None, size: int = _
     headlight shading on a white background."""
     import open3d as o3d
 
-    from .geometry import raycasting_scene
+    from ..geometry import raycasting_scene
 
     image = np.ones((size, size, 3))
     if len(mesh.faces) == 0:
@@ -230,7 +230,7 @@ def _signed_deviation(mesh, points: np.ndarray) -> np.ndarray:
     """Signed distance of each point to the mesh surface, > 0 outside (NaN for an empty mesh)."""
     import open3d as o3d
 
-    from .geometry import raycasting_scene
+    from ..geometry import raycasting_scene
 
     if len(mesh.faces) == 0:
         return np.full(len(points), np.nan)
@@ -254,9 +254,9 @@ def _subsample(p: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
 def _as_mesh(mesh: Any):
     import trimesh
 
-    from .csg.evaluate import mesh_of
-    from .csg.tree import CSGTree
-    from .primitives import Primitive
+    from ..csg.evaluate import mesh_of
+    from ..csg.tree import CSGTree
+    from ..csg.primitives import Primitive
 
     if isinstance(mesh, CSGTree):
         mesh = mesh_of(mesh, n_theta=64, n_phi=32)

@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from .primitives import Primitive, quaternion_from_matrix
+from ..csg.primitives import Primitive, quaternion_from_matrix
 
 __all__ = ["SnapConfig", "Snap", "SnapResult", "CD_SLACK", "MAX_UNDO_TRIALS", "snap_tree", "snap_build", "design_grid"]
 
@@ -142,8 +142,8 @@ def snap_build(build, points, *, noise_sigma: float, spacing: float, config: Sna
     The snapped tree must be a valid solid whose scan CD is at most :data:`CD_SLACK` above the unsnapped one's;
     otherwise the primitives through coincident vertices, then those whose undoing lowers the CD most, are undone
     (faces that end up exactly touching can leave a slit inside a union)."""
-    from .assemble.build import chamfer_to_scan
-    from .csg.evaluate import is_solid, mesh_of
+    from .build import chamfer_to_scan
+    from ..csg.evaluate import is_solid, mesh_of
 
     t0 = time.perf_counter()
     if build.metrics.get("fallback"):

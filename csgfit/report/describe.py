@@ -62,7 +62,7 @@ def profile_kind(shape) -> str:
 
 
 def describe(prim, units: str = "") -> str:
-    """One line saying what ``prim`` (a :class:`csgfit.primitives.Primitive`) is, with its main dimensions."""
+    """One line saying what ``prim`` (a :class:`csgfit.csg.primitives.Primitive`) is, with its main dimensions."""
     u = f" {units}" if units else ""
 
     def num(x: float) -> str:

@@ -16,7 +16,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .exceptions import CsgfitError, EmptyCloudError, InvalidCloudError, ParameterError
+from ..exceptions import CsgfitError, EmptyCloudError, InvalidCloudError, ParameterError
 
 __all__ = [
     "check_cloud",

@@ -1,6 +1,6 @@
 """A virtual 3D scanner: the point cloud a structured-light / time-of-flight sensor returns of a mesh.
 
-    >>> from csgfit.scanner import SCANNER_PRESETS, virtual_scan
+    >>> from csgfit.synthetic.scanner import SCANNER_PRESETS, virtual_scan
     >>> scan = virtual_scan(mesh, SCANNER_PRESETS["full_noisy"], seed=0)
     >>> scan.points.shape, scan.pose, scan.scale       # xyz only, in the scan frame
     >>> scan.mesh                                       # the ground truth in the same frame
@@ -47,8 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from .exceptions import ParameterError
-from .geometry import orthonormal_basis, raycasting_scene
+from ..exceptions import ParameterError
+from ..geometry import orthonormal_basis, raycasting_scene
 
 __all__ = ["ScannerConfig", "VirtualScan", "SCANNER_PRESETS", "scanner_preset", "part_pose", "virtual_scan"]
 

@@ -1,6 +1,6 @@
 """STEP export: the CSG tree as one exact B-rep solid, built and combined in OpenCASCADE.
 
-Boxes, cylinders and spheres (:func:`csgfit.export.exact_kind`) become OpenCASCADE's analytic
+Boxes, cylinders and spheres (:func:`csgfit.csg.primitives.exact_kind`) become OpenCASCADE's analytic
 primitives (``BRepPrimAPI_MakeBox`` / ``MakeCylinder`` / ``MakeSphere``) in the primitive's local
 frame, moved into the world by its pose ``p = R (s * local) + t``:
 
@@ -43,10 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import atomic_save, check_output_path
-from .csg.tree import CSGTree
-from .exceptions import CsgfitError, OutputError, ParameterError
-from .primitives import Primitive
+from .._atomic import atomic_save, check_output_path
+from ..csg.tree import CSGTree
+from ..exceptions import CsgfitError, OutputError, ParameterError
+from ..csg.primitives import Primitive, exact_kind
 
 __all__ = ["export_step", "tree_solid", "primitive_solid", "read_step", "solid_check", "SolidCheck",
            "FREEFORM_METHODS", "STEP_EXTENSIONS"]
@@ -190,8 +190,6 @@ def tree_solid(tree: "CSGTree | Primitive", *, freeform: str = "bspline", n_thet
 def primitive_solid(prim: Primitive, *, freeform: str = "bspline", n_theta: int = 128, n_phi: int = 64):
     """One primitive as a ``TopoDS_Solid`` in world coordinates: analytic where :func:`exact_kind` says so,
     else ``freeform`` (a B-spline surface that OpenCASCADE finds invalid falls back to the faceted solid)."""
-    from .export import exact_kind
-
     _require_occ()
     kind = exact_kind(prim)
     if kind == "sphere" and np.ptp(prim.scale) > 0:
@@ -286,7 +284,7 @@ def _verified_solid(tree: CSGTree, freeform: str, n_theta: int, n_phi: int):
     """(shape, SolidCheck) of :func:`tree_solid`, whose volume agrees with the tree's mesh; else built again with
     the primitives clipped to the mesh's box, then also with fuzzy booleans (export_step's ``verify``); else the
     mesh's faceted solid (:func:`_faceted_fallback`)."""
-    from .csg.evaluate import mesh_of
+    from ..csg.evaluate import mesh_of
 
     mesh = mesh_of(tree, n_theta=n_theta, n_phi=n_phi)
     allowed = _MESH_RELATIVE * mesh.volume + _MESH_OF_PRIMITIVES * sum(p.volume() for p in tree.primitives())
@@ -327,8 +325,8 @@ def _faceted_fallback(tree: CSGTree, n_theta: int, n_phi: int, why: str):
     mesh takes minutes) as planar faces, with a warning; OutputError if even that is not the mesh's volume."""
     import warnings
 
-    from .csg.evaluate import mesh_of
-    from .exceptions import ExportWarning
+    from ..csg.evaluate import mesh_of
+    from ..exceptions import ExportWarning
 
     mesh = mesh_of(tree, n_theta=n_theta, n_phi=n_phi)
 

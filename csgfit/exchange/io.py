@@ -23,8 +23,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ._atomic import atomic_write, check_output_path
-from .exceptions import EmptyCloudError, InputFileError, InvalidCloudError, OutputError, ParameterError
+from .._atomic import atomic_write, check_output_path
+from ..exceptions import EmptyCloudError, InputFileError, InvalidCloudError, OutputError, ParameterError
 from .validation import check_points_shape
 
 __all__ = ["Cloud", "read_cloud", "write_cloud", "SUPPORTED_EXTENSIONS"]
@@ -82,7 +82,7 @@ def read_cloud(src: Any, *, name: str | None = None) -> Cloud:
     -------
     Cloud
         With at least one point; coordinates are not checked further (see
-        :func:`csgfit.validation.check_cloud`).
+        :func:`csgfit.exchange.validation.check_cloud`).
 
     Raises
     ------

@@ -1,7 +1,7 @@
 """A fit as one self-contained HTML page: what was fitted, how far to trust it, the pictures, the tree, the metrics.
 
 :func:`write_report` (``CSGFit.to_report``, ``csgfit fit ... --report part.html``) writes one ``.html`` file that
-needs nothing else: the picture of :func:`csgfit.render.render_fit` is an embedded base64 PNG, the style is
+needs nothing else: the picture of :func:`csgfit.report.render.render_fit` is an embedded base64 PNG, the style is
 inline, there is no JavaScript, and every text is escaped. The page shows the input (file, points, units,
 csgfit version, pipeline, seed), the verdict with the warnings, the fitted solid above the scan coloured by its
 deviation, the CSG tree as an indented table (one row per node in pre-order: dimensions in the scan's units,
@@ -23,10 +23,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from ._atomic import atomic_write_text
-from .exceptions import OutputError
+from .._atomic import atomic_write_text
+from ..exceptions import OutputError
 from .describe import describe
-from .export import length_decimals, format_length, format_lengths, rotation_text, exact_kind
+from ..csg.primitives import exact_kind
+from ..exchange.export import format_length, format_lengths, length_decimals, rotation_text
 
 __all__ = ["REPORT_EXTENSIONS", "write_report", "report_html", "dimensions"]
 
@@ -95,7 +96,7 @@ def report_html(fit, *, units: str | None = None, warnings: Iterable[str] = (), 
     warnings : messages to show beside the verdict (the CLI passes the run's FitWarnings).
     timings : include the seconds per stage (they differ between runs: the page is then not reproducible).
     """
-    from .csg.serialize import csgfit_version
+    from ..csg.serialize import csgfit_version
 
     name = fit.input.file or "(array)"
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
@@ -168,7 +169,7 @@ def dimensions(prim, decimals: int = 3) -> str:
 
 
 def _solid(prim) -> str | None:
-    """The exact solid a primitive is (:func:`csgfit.export.exact_kind`): box, cylinder, sphere, cone, torus
+    """The exact solid a primitive is (:func:`csgfit.csg.primitives.exact_kind`): box, cylinder, sphere, cone, torus
     or None (a free or rounded shape)."""
     if prim.kind in ("cone", "torus"):  # one shape parameter, no supershape
         return prim.kind
@@ -176,7 +177,7 @@ def _solid(prim) -> str | None:
 
 
 def _verdict(metrics: dict, warnings: list[str]) -> str:
-    from .assemble.guard import GOOD_COVERAGE, GOOD_SCAN_DISTANCE, poor_reasons
+    from ..assemble.guard import GOOD_COVERAGE, GOOD_SCAN_DISTANCE, poor_reasons
 
     fallback = metrics.get("fallback")
     verdict = metrics.get("verdict") or ("fallback" if fallback else "poor")

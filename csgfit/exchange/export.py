@@ -1,5 +1,5 @@
 """Export fitted solids: triangle meshes (STL, PLY, OBJ, GLB, OFF), parametric OpenSCAD programs and
-(through :mod:`csgfit.step`, the optional ``cad`` extra) STEP files of exact B-rep solids.
+(through :mod:`csgfit.exchange.step`, the optional ``cad`` extra) STEP files of exact B-rep solids.
 
 Every file is written atomically through :mod:`csgfit._atomic`.
 """
@@ -12,13 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import atomic_save, atomic_write_text
-from .csg.evaluate import manifold_to_trimesh, mesh_of
-from .csg.tree import CSGTree
-from .exceptions import CsgfitError, OutputError, ParameterError
-from .primitives import EXACT_EXPONENT, Primitive, exact_kind
+from .._atomic import atomic_save, atomic_write_text
+from ..csg.evaluate import manifold_to_trimesh, mesh_of
+from ..csg.tree import CSGTree
+from ..exceptions import CsgfitError, OutputError, ParameterError
+from ..csg.primitives import EXACT_EXPONENT, Primitive, exact_kind
 
-__all__ = ["MESH_FORMATS", "EXACT_EXPONENT", "export_mesh", "export_scad", "export_step", "scad_program", "exact_kind",
+__all__ = ["MESH_FORMATS", "export_mesh", "export_scad", "scad_program",
            "format_length", "format_lengths", "length_decimals", "rotation_text"]
 
 #: Mesh file extensions -> trimesh file type.
@@ -101,15 +101,6 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
         lines += _scad_module(prim, kind, name, decimals, n_theta, n_phi) + [""]
     _scad_node(tree, tree.root, 0, lines, iter(names))
     return "\n".join(lines) + "\n"
-
-
-def __getattr__(name: str):
-    # export_step lives in csgfit.step (OpenCASCADE, the optional cad extra); reachable from here as well
-    if name == "export_step":
-        from .step import export_step
-
-        return export_step
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------

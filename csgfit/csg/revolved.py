@@ -1,7 +1,7 @@
 """Cones and tori: the two primitive kinds that are not supershapes, as unit shapes in a local frame.
 
 Both are solids of revolution about the local z axis; a primitive's pose and per-axis scale place them
-(:class:`csgfit.primitives.Primitive`). Each has one shape parameter:
+(:class:`csgfit.csg.primitives.Primitive`). Each has one shape parameter:
 
 * ``cone`` -- a frustum ``|z| <= 1``, radius 1 at ``z = -1`` and ``taper`` (in [0, 1]) at ``z = +1``
   (taper 0: a sharp cone, 1: a cylinder). Scale ``(r_bottom, r_bottom, height / 2)``.

@@ -6,7 +6,7 @@ bracket, a shaft with a collar, a pipe tee, a block with a pocket, a rounded blo
 box. :func:`make_scene` builds one, :func:`scan_scene` samples a point cloud from it (noise,
 outliers, partial views, non-uniform density) and :func:`write_scenes` writes a benchmark folder
 with the ground truth. The virtual scanner (:func:`virtual_scan`, scanner-like clouds: views, occlusion,
-grazing losses, range noise, registration error, stray points) lives in :mod:`csgfit.scanner` and is
+grazing losses, range noise, registration error, stray points) lives in :mod:`csgfit.synthetic.scanner` and is
 re-exported here.
 """
 from __future__ import annotations
@@ -18,11 +18,11 @@ from typing import Callable
 
 import numpy as np
 
-from .csg.evaluate import mesh_of
-from .csg.tree import CSGTree
-from .exceptions import OutputError, ParameterError
-from .geometry import raycasting_scene
-from .primitives import Primitive
+from ..csg.evaluate import mesh_of
+from ..csg.tree import CSGTree
+from ..exceptions import OutputError, ParameterError
+from ..geometry import raycasting_scene
+from ..csg.primitives import Primitive
 from .scanner import SCANNER_PRESETS, ScannerConfig, VirtualScan, part_pose, scanner_preset, virtual_scan
 
 __all__ = ["Scene", "SCENE_KINDS", "SCENE_PRIMITIVES", "make_scene", "random_scene", "scan_scene",
@@ -174,7 +174,7 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
     Parameters
     ----------
     kind : str
-        One of :data:`SCENE_KINDS`, or of :data:`csgfit.freeform_parts.FREEFORM_KINDS` (parts whose body is one
+        One of :data:`SCENE_KINDS`, or of :data:`csgfit.synthetic.freeform_parts.FREEFORM_KINDS` (parts whose body is one
         free-form supershape: polygon prisms, star knobs, gear-like discs, rounded plates, rounded blocks,
         domes).
     seed : int
@@ -185,7 +185,7 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
         Mesh grid of the primitives for ``Scene.mesh``.
     grid : float
         > 0: a part drawn on a designer's grid (mm): diameters, edges, lengths and the positions of faces and
-        centres rounded to it (:func:`csgfit.snap.design_grid`), before the pose. 0 (default): as drawn.
+        centres rounded to it (:func:`csgfit.assemble.snap.design_grid`), before the pose. 0 (default): as drawn.
     """
     from .freeform_parts import FREEFORM_KINDS, FREEFORM_TEMPLATES
 
@@ -194,13 +194,13 @@ def make_scene(kind: str, seed: int, *, random_pose: bool = False, n_theta: int 
     if kind in _TEMPLATES:
         rng = np.random.default_rng([int(seed), SCENE_KINDS.index(kind)])
         tree = _TEMPLATES[kind](rng)
-    else:  # free-form bodies (csgfit.freeform_parts): a stream of their own
+    else:  # free-form bodies (csgfit.synthetic.freeform_parts): a stream of their own
         rng = np.random.default_rng([int(seed), 100 + FREEFORM_KINDS.index(kind)])
         tree = FREEFORM_TEMPLATES[kind](rng)
     if grid < 0 or not np.isfinite(grid):
         raise ParameterError(f"scene grid must be a length >= 0 (0: off), got {grid!r}")
     if grid > 0:
-        from .snap import design_grid
+        from ..assemble.snap import design_grid
 
         tree = design_grid(tree, grid)
     if random_pose:
@@ -284,9 +284,9 @@ def write_scene(scene: Scene, out_dir: str | os.PathLike, *, n_points: int = 200
     ``tree.json`` hold the ground truth in the scan's frame (:func:`posed_tree`); ``scan_kwargs`` must then
     be empty.
     """
-    from .csg.serialize import InputSummary, write_tree_json
-    from .export import export_mesh
-    from .io import write_cloud
+    from ..csg.serialize import InputSummary, write_tree_json
+    from ..exchange.export import export_mesh
+    from ..exchange.io import write_cloud
 
     seed = scene.seed if seed is None else int(seed)
     folder = Path(out_dir) / scene.name
