@@ -4,7 +4,7 @@ PIP     := .venv/bin/pip
 STAMP   := .venv/.installed
 THREADS ?= 2
 
-.PHONY: install demo test bench clean weights
+.PHONY: install demo test test-fast clean weights
 
 install: $(STAMP)
 
@@ -20,10 +20,15 @@ demo: install
 	mkdir -p out
 	.venv/bin/csgfit examples/flange.ply -o out/tree.json --mesh out/flange.stl --png out/flange.png --threads $(THREADS)
 
+# Everything (what CI runs), the 20 slowest tests listed at the end.
 test: install
-	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 tests
+	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 --durations=20 tests
 
-# The shipped regpn/weights/{default,industrial,parts}.pt from nothing (data sets in data/, the runs in runs/; a
+# The edit loop: all but the tests marked slow (end-to-end fits, training runs).
+test-fast: install
+	OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -x --timeout=600 --durations=20 -m "not slow" tests
+
+# The shipped regpn/weights/{default,industrial,parts}.safetensors from nothing (data sets in data/, the runs in runs/; a
 # re-run resumes). About 65 (the 60-minute backbone budget, then 5 minutes for the profile head of M) + 15 + 20
 # minutes of training on 2 cores, plus the data sets.
 weights: install

@@ -13,7 +13,7 @@ points written by ``regpn make-dataset --pool``) with, per object and independen
 With ``flips`` every object (clean ones too) also gets random signs on y and z: exact symmetries of
 a supershape in its canonical frame (r1 is even in theta, r2 in phi; checked: the radial residual of
 flipped points under the true parameters stays at 7e-7, an x flip gives 2.7), so the labels stay
-right and each object counts four times against the M over-fitting of REGRESSION_NOTES.md.
+right and each object counts four times against over-fitting the section exponent M.
 
 The subset is drawn by weighted sampling without replacement (Efraimidis-Spirakis keys
 ``log(u) / w``, top n), so every corruption is one vectorised op per batch. A fraction

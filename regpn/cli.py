@@ -80,7 +80,7 @@ def train_cmd(
     weight_decay: float = typer.Option(0.0), seed: int = typer.Option(0),
     threads: int = typer.Option(2, help="torch threads (set explicitly: contention slows FPS loops)"),
     time_budget: Optional[float] = typer.Option(None, help="wall-clock training budget in seconds"),
-    resume: bool = typer.Option(False, help="continue from OUT/last.pt"),
+    resume: bool = typer.Option(False, help="continue from OUT/last.safetensors"),
     max_train: Optional[int] = typer.Option(None, help="use only the first N training objects"),
     points: int = typer.Option(512, help="points per training cloud (drawn from the pool when there is one)"),
     init: Optional[Path] = typer.Option(None, help="start from this checkpoint's weights (fine-tune)"),
@@ -115,7 +115,7 @@ def _augment_dict(flag: bool, text: str) -> dict | None:
 
 @command("evaluate")
 def evaluate_cmd(
-    checkpoint: Path = typer.Option(..., help="checkpoint (.pt)"),
+    checkpoint: Path = typer.Option(..., help="checkpoint (.safetensors)"),
     data: Path = typer.Option(..., help="data set folder"),
     split: str = typer.Option("test"),
     refine: bool = typer.Option(False, help="also evaluate with geometric refinement"),
@@ -124,7 +124,8 @@ def evaluate_cmd(
     threads: int = typer.Option(2),
     out: Optional[Path] = typer.Option(None, help="write the JSON report here"),
 ):
-    """Every METRICS.md metric for the model (and refined) beside the mean-predictor baseline."""
+    """Every regression metric (parameter errors and accuracies, cd, iou) for the model (and refined), beside
+    the mean-predictor baseline."""
     from .evaluate import format_table
     from .fileio import write_json
     from .predict import Regressor
@@ -176,8 +177,8 @@ def predict_cmd(
 
 @command("export-weights")
 def export_weights(
-    checkpoint: Path = typer.Option(..., help="training checkpoint (best.pt)"),
-    out: Path = typer.Option(..., "--out", help="e.g. regpn/weights/default.pt"),
+    checkpoint: Path = typer.Option(..., help="training checkpoint (best.safetensors)"),
+    out: Path = typer.Option(..., "--out", help="e.g. regpn/weights/default.safetensors"),
     report: Optional[Path] = typer.Option(None, help="evaluation JSON to embed in the .json beside the weights"),
     half: bool = typer.Option(True, help="store float16 weights (loaded back as float32)"),
 ):
@@ -192,7 +193,7 @@ def export_weights(
 def ship_cmd(
     recipe: str = typer.Option("default", help="recipe name (regpn.recipes): default, industrial"),
     work_dir: Path = typer.Option(Path("."), help="folder for the data sets (WORK/data) and the run (WORK/runs)"),
-    out_dir: Optional[Path] = typer.Option(None, help="where NAME.pt + NAME.json go; default: regpn/weights"),
+    out_dir: Optional[Path] = typer.Option(None, help="where NAME.safetensors + NAME.json go; default: regpn/weights"),
     scale: float = typer.Option(1.0, help="shrink the recipe (objects, time budget, epochs), e.g. 0.001 for a "
                                           "seconds-long end-to-end check; needs --out-dir"),
     workers: int = typer.Option(2, help="data generation processes"),
@@ -201,11 +202,11 @@ def ship_cmd(
 ):
     """The shipped weights from nothing: make the recipe's missing data sets, train (a re-run resumes),
     train the recipe's profile head, export with version, date, commit and recipe metadata."""
-    from .predict import WEIGHTS_DIR
+    from .checkpoint import SUFFIX, WEIGHTS_DIR
     from .ship import ship
 
     meta = ship(recipe, work_dir=work_dir, out_dir=out_dir, scale=scale, workers=workers, backbone=backbone)
-    _report_export((out_dir or WEIGHTS_DIR) / f"{meta['recipe']}.pt", meta)
+    _report_export((out_dir or WEIGHTS_DIR) / f"{meta['recipe']}{SUFFIX}", meta)
 
 
 def _report_export(out: Path, meta: dict) -> None:

@@ -1,4 +1,4 @@
-"""Metrics of shared/design/METRICS.md for supershape regression, always beside the mean-predictor baseline.
+"""The metrics of supershape regression, always beside the mean-predictor baseline.
 
 * parameter metrics: ``mse[p]``, ``nmse[p]``, ``acc_strict`` (+ per parameter), ``acc_loose``, ``symmetry_acc``;
 * geometry: ``cd`` (symmetric point-to-surface distance / true bbox diagonal; 10,000 area-uniform samples per
@@ -59,7 +59,7 @@ def _dist(scene, pts: np.ndarray) -> np.ndarray:
 
 
 def shape_cd_iou(pred: np.ndarray, true: np.ndarray, *, with_iou: bool = True) -> tuple[float, float]:
-    """cd and iou of one predicted vs true supershape (METRICS.md definitions). Shapes: (10,), (10,)."""
+    """cd and iou of one predicted vs true supershape (the definitions above). Shapes: (10,), (10,)."""
     vt, ft = ss.mesh(true, *CD_MESH)
     vp, fp = ss.mesh(pred, *CD_MESH)
     st, sp = _raycast_scene(vt, ft), _raycast_scene(vp, fp)
@@ -116,7 +116,7 @@ def mean_predictor(train_params: np.ndarray, n: int) -> np.ndarray:
 
 def full_report(pred: np.ndarray, true: np.ndarray, preset: Preset, *, geometry_limit: int | None = 500,
                 iou_limit: int | None = 200, progress=None) -> dict:
-    """Every METRICS.md regression metric for one predictor (geometry on the first objects, see above)."""
+    """Every regression metric for one predictor (geometry on the first objects, see above)."""
     rep = param_metrics(pred, true, preset)
     geo, _ = geometry_metrics(pred, true, limit=geometry_limit, iou_limit=iou_limit, progress=progress)
     rep.update(geo)

@@ -229,7 +229,7 @@ class Preset:
         return self.table["axis_scale"]
 
     def bounds(self, param: str) -> tuple[float, float]:
-        """[lo, hi] of one parameter over all families (METRICS.md's sampling range)."""
+        """[lo, hi] of one parameter over all families (the range the benchmark data are sampled from)."""
         los, his = [], []
         for fam in self.table["families"].values():
             spec = fam[param]

@@ -1,6 +1,6 @@
 """The torch regressor interface: ``regpn.load_default().predict(clouds)`` (training, evaluation, benchmarks).
 
-csgfit runs the same weights without torch (:mod:`regpn.runtime`, the same outputs to float32 rounding).
+csgfit runs the same weights without torch (:mod:`regpn.numpy_model`, the same outputs to float32 rounding).
 """
 from __future__ import annotations
 
@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint, model_from_checkpoint
+from .checkpoint import checkpoint_meta, load_checkpoint, shipped_weights
+from .clouds import prepare_clouds
 from .errors import CheckpointError
 from .losses import mask_logits
+from .models import model_from_checkpoint
 from .params import get_preset
-from .refine import candidates_from_pairs, refine_and_select
-from .runtime import REFINE_POINTS, WEIGHTS_DIR, checkpoint_meta, prepare_clouds
+from .refine import REFINE_POINTS, candidates_from_pairs, refine_and_select
 from .threads import thread_limit
 
 
@@ -40,7 +41,7 @@ class Regressor:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path) -> "Regressor":
-        """A training checkpoint (best.pt) or exported weights, read weights-only (:mod:`regpn.checkpoint`).
+        """A training checkpoint (``best.safetensors``) or exported weights (:mod:`regpn.checkpoint`).
 
         ``meta``: the metadata embedded in exported weights, else the .json beside the file, else {}.
         Raises FileNotFoundError when the file is missing, CheckpointError when it cannot be used.
@@ -79,9 +80,9 @@ class Regressor:
                                                   max_points=REFINE_POINTS)  # torch: the batches' faster backend
                 return np.asarray(pred), np.asarray(rms)
 
-        # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: measured on the
-        # 2-core machine 2-3x the rate of one 2-thread call on batches of 256 (the set-abstraction tensors
-        # of a small chunk stay in cache; tiny ops do not pay for intra-op threading). Every cloud's result is
+        # Chunks of `chunk` clouds, one per worker thread, each with one intra-op thread: faster than one
+        # multi-threaded call on a large batch (the set-abstraction tensors of a small chunk stay in cache; tiny
+        # ops do not pay for intra-op threading; benchmarks/regressor.py measures both). Every cloud's result is
         # independent of the chunking (eval mode), and chunks are fixed by `chunk`, not by timing.
         step = max(1, min(int(batch_size), self.chunk))
         chunks = [torch.from_numpy(np.ascontiguousarray(arr[i:i + step])) for i in range(0, len(arr), step)]
@@ -134,8 +135,5 @@ def _map_threads(fn, items: list, threads: int) -> list:
 
 
 def load_default(name: str = "default") -> Regressor:
-    """The shipped regressor (``regpn/weights/<name>.pt``), loaded from the package: no download."""
-    path = WEIGHTS_DIR / f"{name}.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"shipped weights missing: {path}")
-    return Regressor.from_checkpoint(path)
+    """The shipped regressor (``regpn/weights/<name>.safetensors``), loaded from the package: no download."""
+    return Regressor.from_checkpoint(shipped_weights(name))

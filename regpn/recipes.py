@@ -1,6 +1,6 @@
 """Recipes of the shipped weights: the data sets to make, the training run and the export, as plain data.
 
-``regpn ship --recipe NAME`` (:mod:`regpn.ship`) follows one from nothing to ``regpn/weights/NAME.pt``.
+``regpn ship --recipe NAME`` (:mod:`regpn.ship`) follows one from nothing to ``regpn/weights/NAME.safetensors``.
 A recipe names every setting the run used, so the weights' metadata (which embeds the resolved recipe)
 says how to make them again:
 
@@ -54,9 +54,8 @@ RECIPES: dict[str, dict] = {
                   "extra_data": ["paper_extra", "paper_extra2"], "seed": 4,
                   "time_budget": 3600.0, "augment": {"clean": 0.5, **_AUGMENT, "flips": True}},
         # 1.3.0: M from the meridian profile under the backbone's section (regpn.profile): a head trained on the
-        # backbone's outputs for one augmented draw of every training object, 290 s for profiles and fit (chosen
-        # on 3,000 fresh clouds of seed 6000: symmetry 0.937 backbone; head 128-128 30 epochs 0.957, 256-256
-        # 0.960, 256-256-128 0.971)
+        # backbone's outputs for one augmented draw of every training object, 290 s for profiles and fit (the
+        # head's size chosen on fresh clouds of a seed no data set uses: the widest of those tried did best)
         "profile_head": {"bins": 32, "hidden": [256, 256, 128], "backbone": False, "views": 1, "epochs": 60,
                          "batch": 1024, "lr": 2e-3, "seed": 0, "time_budget": 290.0},
         "export": {"half": True},
@@ -141,7 +140,7 @@ def resolve_recipe(name: str, *, scale: float = 1.0) -> dict:
     out = {"name": name, "version": r["version"], "scale": scale, "datasets": datasets, "train": t,
            "export": dict(r["export"])}
     if r.get("profile_head") is not None:
-        from .train import ProfileHeadConfig
+        from .train_profile import ProfileHeadConfig
 
         head = asdict(ProfileHeadConfig(**r["profile_head"]))
         if scale != 1.0:

@@ -1,13 +1,13 @@
 """Geometric refinement of supershape parameters on a cloud: batched Levenberg-Marquardt.
 
-Several (m, M) class pairs per cloud are refined at once (REGRESSION_NOTES.md: top-k x k pairs, keep the
+Several (m, M) class pairs per cloud are refined at once (the top k x k pairs, keeping the
 lowest residual). The free parameters are the exponents in log space (clipped to the preset's bounds,
 slightly widened) and a, b when the preset varies them; m and M stay fixed per candidate. The residual is the
 radial distance d = R(P) - |P| of the cloud's points under the candidate shape (regpn.supershape).
 
-One algorithm, two backends (float64 both): numpy clouds refine in numpy (the torch-free runtime,
-:mod:`regpn.runtime`), tensors in torch (the torch predictor's batches: measured 58 refined clouds/s in torch
-against 37 in numpy on the same 1,024 clouds, 2 threads, `benchmarks/regressor.py --speed-only`).
+One algorithm, two backends (float64 both): numpy clouds refine in numpy (the torch-free regressor,
+:mod:`regpn.numpy_model`), tensors in torch (the torch predictor's batches, where torch is the faster backend;
+``benchmarks/regressor.py --speed-only`` measures both).
 """
 from __future__ import annotations
 
@@ -16,6 +16,9 @@ import numpy as np
 from . import supershape as ss
 from .params import EXPONENT_IDX, SCALE_IDX, Preset
 from .supershape import _is_torch, _torch
+
+#: Points per cloud the predictors' refinement uses (the first ones; clouds come in random order).
+REFINE_POINTS = 256
 
 
 def _np(x) -> np.ndarray:

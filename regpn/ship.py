@@ -2,11 +2,11 @@
 
 1. makes every data set of the recipe that is missing under ``WORK/data/`` (a data set folder is complete once
    its ``meta.json`` exists; one made with other settings is an error, never overwritten);
-2. trains in ``WORK/runs/RECIPE`` (resumable: a second call continues from ``last.pt``; a finished run, one
+2. trains in ``WORK/runs/RECIPE`` (resumable: a second call continues from ``last.safetensors``; a finished run, one
    with ``summary.json``, is not trained again);
 3. when the recipe has a ``profile_head``, trains the meridian-profile head of M on the best checkpoint
-   (:func:`regpn.train.train_profile_head`, ``RUN/profile.pt``; again only when the backbone is newer);
-4. exports the best checkpoint (or ``profile.pt``) to ``OUT/RECIPE.pt`` + ``OUT/RECIPE.json`` (default ``OUT``:
+   (:func:`regpn.train.train_profile_head`, ``RUN/profile.safetensors``; again only when the backbone is newer);
+4. exports the best checkpoint (or ``profile.safetensors``) to ``OUT/RECIPE.safetensors`` + ``OUT/RECIPE.json`` (default ``OUT``:
    the package's ``regpn/weights``) with metadata: version, date, git commit of the code, the recipe's name and
    resolved settings, the data sets' seeds, and the training record :func:`regpn.weights_io.export_checkpoint`
    keeps.
@@ -24,11 +24,11 @@ import json
 import subprocess
 from pathlib import Path
 
-from .checkpoint import load_checkpoint
-from .predict import WEIGHTS_DIR
+from .checkpoint import SUFFIX, WEIGHTS_DIR, load_checkpoint
 from .recipes import resolve_recipe
 from .errors import TrainingInterrupted
-from .train import ProfileHeadConfig, TrainConfig, train, train_profile_head
+from .train import TrainConfig, train
+from .train_profile import ProfileHeadConfig, train_profile_head
 from .weights_io import export_checkpoint
 
 __all__ = ["ship", "ensure_dataset", "code_commit"]
@@ -50,7 +50,7 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
     t = r["train"]
     cfg = TrainConfig(**{**t, "data": str(folders[t["data"]]), "out": str(run),
                          "extra_data": [str(folders[n]) for n in t["extra_data"]],
-                         "resume": (run / "last.pt").is_file()})
+                         "resume": (run / "last.safetensors").is_file()})
     meta = {"version": r["version"], "date": datetime.datetime.now(datetime.timezone.utc).date().isoformat(),
             "commit": code_commit(), "recipe": r["name"], "recipe_config": r,
             "data_seeds": {name: spec["seed"] for name, spec in r["datasets"].items()}}
@@ -63,7 +63,7 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
             except TrainingInterrupted as exc:
                 raise TrainingInterrupted(exc.checkpoint, exc.epoch, exc.step,
                                           "run the same `regpn ship` command again to continue") from None
-        source = run / "best.pt"
+        source = run / "best.safetensors"
     else:
         source = Path(backbone)
         ck = load_checkpoint(source)
@@ -72,7 +72,7 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
         # the training record is the backbone's (this call trains the head only)
         meta.update({k: own[k] for k in ("data", "seed", "train_config") if k in own})
     if r.get("profile_head") is not None:
-        head = run / "profile.pt"
+        head = run / "profile.safetensors"
         if not (run / "profile_summary.json").is_file() or not head.is_file() \
                 or head.stat().st_mtime < source.stat().st_mtime:  # none yet, or the backbone changed since
             train_profile_head(source, cfg.data, run, ProfileHeadConfig(**r["profile_head"]),
@@ -80,7 +80,7 @@ def ship(recipe: str, *, work_dir: str | Path = ".", out_dir: str | Path | None 
                                checkpoint=ck)
         source = head
     out.mkdir(parents=True, exist_ok=True)
-    return export_checkpoint(source, out / f"{r['name']}.pt", half=r["export"]["half"], meta=meta,
+    return export_checkpoint(source, out / f"{r['name']}{SUFFIX}", half=r["export"]["half"], meta=meta,
                              relative_to=work)
 
 

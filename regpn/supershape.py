@@ -49,7 +49,7 @@ class _NP:
 
     @staticmethod
     def logaddexp(x, y):
-        """log(e^x + e^y) as max + log(1 + e^-|x - y|): ~2x faster than np.logaddexp (not vectorised) on the
+        """log(e^x + e^y) as max + log(1 + e^-|x - y|): faster than np.logaddexp (not vectorised) on the
         residuals of the fits, within 2.3e-16 relative; the non-finite cases go through np.logaddexp."""
         x, y = np.broadcast_arrays(x, y)
         if x.ndim == 0:

@@ -31,8 +31,8 @@ def thread_limit(n: int | None, *, blas: bool = True, openmp: bool = True, torch
     torch passes ``torch=False``). The counts are process-wide: other Python threads see them too.
 
     Why one thread is often the right count here: the detector's and the search's products are small and run
-    many times, and a second thread that waits for a busy core costs up to ~40x (measured on the 2-core
-    benchmark machine, benchmarks/profile_pipeline.py); a single thread also makes the last float32 bits of long
+    many times, and a second thread that waits for a busy core costs far more than it saves (benchmarks/
+    profile_pipeline.py shows it); a single thread also makes the last float32 bits of long
     dot products independent of the machine's core count.
     """
     if n is None:

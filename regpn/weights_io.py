@@ -12,7 +12,7 @@ __all__ = ["export_checkpoint", "write_weights"]
 
 def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | Path | None = None,
                       half: bool = True, meta: dict | None = None, relative_to: str | Path | None = None) -> dict:
-    """Write ``out`` (.pt) and ``out`` with suffix .json (model, config, data preset, seed, training time,
+    """Write ``out`` (.safetensors) and ``out`` with suffix .json (model, config, data preset, seed, training time,
     evaluation metrics), the same metadata in both. Returns the metadata.
 
     ``meta``: more entries (version, recipe, ...), added last. ``relative_to``: data and checkpoint paths
@@ -60,8 +60,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, report: str | 
 
 
 def write_weights(out: str | Path, weights: dict, meta: dict) -> None:
-    """Shipped weights: ``out`` (.pt: ``weights`` + ``meta`` under the key "meta") and ``out`` with suffix
-    .json (``meta``), both atomic; the .pt is written first, so the .json never describes other weights."""
+    """Shipped weights: ``out`` (.safetensors: ``weights`` + ``meta`` under the key "meta") and ``out`` with suffix
+    .json (``meta``), both atomic; the weights are written first, so the .json never describes other weights."""
     out = Path(out)
     save_checkpoint({**weights, "meta": meta}, out)
     write_json(out.with_suffix(".json"), meta)

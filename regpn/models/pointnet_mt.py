@@ -6,7 +6,7 @@ from typing import Sequence
 from torch import nn
 
 from ..params import N_PARAMS
-from . import register
+from .registry import register
 from .layers import HeadBank
 from .pointnet_mo import PointNetMultiOutput
 

@@ -6,7 +6,7 @@ from typing import Sequence
 from torch import nn
 
 from ..params import N_PARAMS
-from . import register
+from .registry import register
 from .base import NormalizedRegressor
 from .layers import PAPER_HEAD_HIDDEN, HeadBank, PointNet2Encoder, resolve_backbone, scaled
 

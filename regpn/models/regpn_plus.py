@@ -9,7 +9,7 @@ import torch
 from ..losses import (TargetCodec, mask_logits, per_param_mse, radial_residual_loss, symmetry_classes,
                       symmetry_cross_entropy, symmetry_support)
 from ..params import EXPONENT_IDX, PARAM_NAMES, SCALE_IDX, SYMMETRY_IDX
-from . import register
+from .registry import register
 from .base import SupershapeRegressor, SymmetryCandidates
 from .layers import PAPER_HEAD_HIDDEN, HeadBank, MLPHead, PointNet2Encoder, resolve_backbone, scaled
 

@@ -1,17 +1,16 @@
-"""Point sampling for PointNet++-style set abstraction (pure torch, batched).
+"""Point sampling for PointNet++-style set abstraction (batched).
 
-Farthest point sampling loops over the ``npoint`` picks only; each pick is a handful of
-contiguous (B, N) array ops. The per-op cost, not the arithmetic, dominates (B = 32, N = 512: ~5 us of work
-per op), so CPU tensors run the loop in numpy (its ops cost ~1 us to start, torch's ~5-10 us): 32 x 512 -> 128
-in 4.3 ms instead of 8.5 ms (one thread), the same indices (the same float arithmetic in the same order);
-other devices keep the torch loop. The torch loop runs with one intra-op thread: on the shared 2-core
-machine, letting torch split these tiny ops over 2 threads made FPS 20-50x slower whenever the other
-core was busy.
+Farthest point sampling loops over the ``npoint`` picks; each pick is a handful of contiguous (B, N) array
+ops whose start-up cost, not their arithmetic, dominates. CPU tensors therefore run the loop in numpy
+(:func:`regpn.index_ops.farthest_point_sample`: the same indices, the same float arithmetic in the same order);
+other devices keep the torch loop, with one intra-op thread (splitting such tiny ops over threads only adds
+synchronisation, and much more when another process holds the other cores).
 """
 from __future__ import annotations
 
 import torch
 
+from ..index_ops import farthest_point_sample as _numpy_fps
 from ..threads import thread_limit
 
 __all__ = ["farthest_point_sample"]
@@ -61,13 +60,10 @@ def _first_picks(start, B: int, N: int, device) -> torch.Tensor:
 
 
 def _fps_numpy(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:
-    """The loop of :func:`_fps` in numpy (:func:`regpn.runtime.farthest_point_sample`: coordinate planes,
-    d2 = x^2 + y^2 + z^2 summed in that order)."""
-    from ..runtime import farthest_point_sample as fps
-
+    """The loop of :func:`_fps` in numpy (coordinate planes, d2 = x^2 + y^2 + z^2 summed in that order)."""
     B, N, _ = xyz.shape
     first = _first_picks(start, B, N, "cpu")[:, 0].numpy()
-    return torch.from_numpy(fps(xyz.detach().numpy(), npoint, first))
+    return torch.from_numpy(_numpy_fps(xyz.detach().numpy(), npoint, first))
 
 
 def _fps(xyz: torch.Tensor, npoint: int, start) -> torch.Tensor:

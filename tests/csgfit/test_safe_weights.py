@@ -1,5 +1,5 @@
 """A pipeline whose ``fit.weights`` names a crafted checkpoint: csgfit refuses it (exit 6, one line) and the
-code hidden in the pickle never runs."""
+code hidden in a pickle never runs (weights are safetensors files: a pickle is not read at all)."""
 from __future__ import annotations
 
 import importlib.util
@@ -22,7 +22,7 @@ def _crafted_module():
 
 def test_crafted_weights_in_a_pipeline_are_refused(tmp_path):
     target = tmp_path / "created_by_pickle"
-    evil = tmp_path / "evil.pt"
+    evil = tmp_path / "evil.safetensors"
     _crafted_module().write_crafted_checkpoint(evil, target)
     text = (REPO / "pipelines" / "configs" / "default.yaml").read_text()
     text, n = re.subn(r"(?m)^(\s*weights:\s*)\S+", lambda m: m.group(1) + str(evil), text)
@@ -38,6 +38,6 @@ def test_crafted_weights_in_a_pipeline_are_refused(tmp_path):
     lines = r.stderr.strip().splitlines()  # the stages' progress lines, then the error
     errors = [ln for ln in lines if "error" in ln.lower()]
     assert len(errors) == 1 and lines[-1] == errors[0] and errors[0].startswith("error:"), r.stderr
-    assert "evil.pt" in errors[0] and "refused" in errors[0]
+    assert "evil.safetensors" in errors[0] and "not a readable safetensors file" in errors[0]
     assert "Traceback" not in r.stderr
     assert not tree.exists() and not target.exists()

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from regpn.checkpoint import load_checkpoint
 from regpn.synth import SynthConfig, write_dataset
 
 
@@ -34,8 +35,8 @@ def test_torchrun_two_ranks_weights_equal(tmp_path):
            '{"width": 0.25, "npoint1": 16, "npoint2": 8, "nsample": 8}']
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    w0 = torch.load(dump / "rank0.pt", weights_only=True)
-    w1 = torch.load(dump / "rank1.pt", weights_only=True)
+    w0 = load_checkpoint(dump / "rank0.safetensors", require=())
+    w1 = load_checkpoint(dump / "rank1.safetensors", require=())
     init = __import__("regpn.models", fromlist=["build_model"]).build_model(
         "regpn_plus", width=0.25, npoint1=16, npoint2=8, nsample=8)
     assert w0.keys() == w1.keys()
@@ -47,6 +48,6 @@ def test_torchrun_two_ranks_weights_equal(tmp_path):
     assert diff == []
     moved = [k for k, v in init.state_dict().items() if v.is_floating_point() and not torch.equal(v, w0[k])]
     assert len(moved) > 10                                       # and training actually changed them
-    assert (tmp_path / "run" / "last.pt").is_file()              # rank 0 wrote the checkpoint
+    assert (tmp_path / "run" / "last.safetensors").is_file()              # rank 0 wrote the checkpoint
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert 0 < summary["steps"] < 200 * 5                        # the budget, not the epochs, ended it

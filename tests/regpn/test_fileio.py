@@ -7,7 +7,6 @@ import stat
 
 import numpy as np
 import pytest
-import torch
 
 from regpn.fileio import atomic_path, atomic_write, write_json, write_text
 
@@ -35,9 +34,11 @@ def test_libraries_write_through_it_and_modes(tmp_path):
         np.savez(f, **data)
     np.savez(tmp_path / "ref.npz", **data)
     assert (tmp_path / "d.npz").read_bytes() == (tmp_path / "ref.npz").read_bytes()
-    with atomic_write(tmp_path / "t.pt") as f:
-        torch.save({"w": torch.ones(2)}, f)
-    assert torch.equal(torch.load(tmp_path / "t.pt", weights_only=True)["w"], torch.ones(2))
+    with atomic_write(tmp_path / "t.png") as f:
+        import matplotlib.figure
+
+        matplotlib.figure.Figure(figsize=(1, 1)).savefig(f, format="png")
+    assert (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     write_json(tmp_path / "m.json", {"a": [1, 2]})
     assert json.loads((tmp_path / "m.json").read_text()) == {"a": [1, 2]}
     assert (tmp_path / "m.json").read_text().endswith("]\n}\n")

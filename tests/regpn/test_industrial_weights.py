@@ -1,4 +1,4 @@
-"""The second shipped regressor (regpn/weights/industrial.pt, `industrial` preset: boxes, cylinders, spheres,
+"""The second shipped regressor (regpn/weights/industrial.safetensors, `industrial` preset: boxes, cylinders, spheres,
 rounded blocks, prisms) on a freshly generated industrial test set (seed never used in training).
 
 Measured on this set with the industrial 1.0.0 weights (commit 8331d2b): network symmetry 1.000 (mean
@@ -35,9 +35,9 @@ def fresh():
 
 
 def test_industrial_weights_are_described(reg):
-    meta = json.loads((regpn.predict.WEIGHTS_DIR / "industrial.json").read_text())
+    meta = json.loads((regpn.checkpoint.WEIGHTS_DIR / "industrial.json").read_text())
     assert meta["preset"] == "industrial" and meta["model"] == "regpn_plus" and meta["total_train_seconds"] <= 3600
-    assert (regpn.predict.WEIGHTS_DIR / "industrial.pt").stat().st_size < 8e6
+    assert (regpn.checkpoint.WEIGHTS_DIR / "industrial.safetensors").stat().st_size < 8e6
     assert reg.preset.name == "industrial"
 
 

@@ -1,4 +1,4 @@
-"""The third shipped regressor (regpn/weights/parts.pt, `parts` preset: csgfit's free-form part bodies, seen turned
+"""The third shipped regressor (regpn/weights/parts.safetensors, `parts` preset: csgfit's free-form part bodies, seen turned
 about z and at per-axis extent 1) on a freshly generated parts test set (seed never used in training).
 
 Measured on this set (300 clouds, seed 4343) with the parts 1.1.0 weights: top-1 m on the sided families
@@ -33,9 +33,9 @@ def fresh():
 
 
 def test_parts_weights_are_described(reg):
-    meta = json.loads((regpn.predict.WEIGHTS_DIR / "parts.json").read_text())
+    meta = json.loads((regpn.checkpoint.WEIGHTS_DIR / "parts.json").read_text())
     assert meta["preset"] == "parts" and meta["model"] == "regpn_plus" and meta["total_train_seconds"] <= 3600
-    assert (regpn.predict.WEIGHTS_DIR / "parts.pt").stat().st_size < 8e6
+    assert (regpn.checkpoint.WEIGHTS_DIR / "parts.safetensors").stat().st_size < 8e6
     assert reg.preset.name == "parts" and reg.model.C == 24
 
 

@@ -96,6 +96,7 @@ def test_the_head_gives_M_and_the_numpy_runtime_agrees(tmp_path, backbone):
     import torch
 
     from regpn import runtime
+    from regpn.numpy_model import NumpyRegressor
     from regpn.checkpoint import save_checkpoint
     from regpn.synth import SynthConfig, generate_split
 
@@ -107,11 +108,11 @@ def test_the_head_gives_M_and_the_numpy_runtime_agrees(tmp_path, backbone):
     assert out["M_logits"].shape == out["M_logits_backbone"].shape == (6, 9)
     torch.testing.assert_close(out["M_logits"], again)
     assert model.profile_input(torch.from_numpy(x), out).shape == (6, 8 + (9 if backbone else 0))
-    path = tmp_path / "head.pt"
+    path = tmp_path / "head.safetensors"
     save_checkpoint({"model": "regpn_plus", "config": model.config, "preset": "paper",
                      "state_dict": model.state_dict()}, path)
     ours = runtime.load(path)
-    assert isinstance(ours, runtime.NumpyRegressor)
+    assert isinstance(ours, NumpyRegressor)
     mine = ours.net.forward(x)
     assert set(mine) == set(out)
     for k in out:
@@ -119,13 +120,13 @@ def test_the_head_gives_M_and_the_numpy_runtime_agrees(tmp_path, backbone):
 
 
 def test_a_head_that_does_not_fit_its_config_is_refused(tmp_path):
-    from regpn import runtime
+    from regpn.numpy_model import NumpyRegressor
     from regpn.checkpoint import save_checkpoint
     from regpn.errors import CheckpointError
 
     model = _small_model()
-    path = tmp_path / "bad.pt"
+    path = tmp_path / "bad.safetensors"
     save_checkpoint({"model": "regpn_plus", "config": {**model.config, "profile_bins": 12}, "preset": "paper",
                      "state_dict": model.state_dict()}, path)
     with pytest.raises(CheckpointError):
-        runtime.NumpyRegressor.from_checkpoint(path)
+        NumpyRegressor.from_checkpoint(path)

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
+from regpn.checkpoint import WEIGHTS_DIR, load_checkpoint
 from regpn.models import build_model
-from regpn.predict import WEIGHTS_DIR, Regressor
+from regpn.predict import Regressor
 from regpn.recipes import RECIPES, get_recipe, resolve_recipe
 from regpn.ship import code_commit, ensure_dataset, ship
 from regpn.weights_io import export_checkpoint
@@ -80,7 +81,7 @@ def test_resolve_checks_and_scales():
 def test_scaled_recipe_end_to_end(tmp_path):
     work, out = tmp_path / "work", tmp_path / "out"
     meta = ship("default", work_dir=work, out_dir=out, scale=SCALE, workers=1, show_progress=False)
-    reg = Regressor.from_checkpoint(out / "default.pt")
+    reg = Regressor.from_checkpoint(out / "default.safetensors")
     assert reg.meta == meta == json.loads((out / "default.json").read_text())
     assert reg.predict(np.load(work / "data" / "paper-x0.001" / "test.npz")["points"][0]).shape == (10,)
     assert meta["version"] == get_recipe("default")["version"] and meta["recipe"] == "default" and meta["commit"] == code_commit()
@@ -100,28 +101,28 @@ def test_scaled_recipe_end_to_end(tmp_path):
     for name, seed in meta["data_seeds"].items():
         assert json.loads((work / "data" / f"{name}-x0.001" / "meta.json").read_text())["seed"] == seed
     # a second call makes nothing and trains nothing: a finished run is exported again as it is
-    before = torch.load(out / "default.pt", weights_only=True)
-    (work / "runs" / "default-x0.001" / "summary.json").unlink()  # an unfinished run resumes from last.pt
+    before = load_checkpoint(out / "default.safetensors", require=())
+    (work / "runs" / "default-x0.001" / "summary.json").unlink()  # an unfinished run resumes from last.safetensors
     again = ship("default", work_dir=work, out_dir=out, scale=SCALE, workers=1, show_progress=False)
-    after = torch.load(out / "default.pt", weights_only=True)
+    after = load_checkpoint(out / "default.safetensors", require=())
     assert again["steps"] == meta["steps"] and again["epoch"] == meta["epoch"]
     assert all(torch.equal(before["state_dict"][k], v) for k, v in after["state_dict"].items())
     # exported weights kept as the backbone (as 1.3.0 kept 1.2.0's): a head trained on them, their record kept
-    bb = work / "backbones" / "bb.pt"
-    own = export_checkpoint(work / "runs" / "default-x0.001" / "best.pt", bb, meta={"version": "0.0.1"},
+    bb = work / "backbones" / "bb.safetensors"
+    own = export_checkpoint(work / "runs" / "default-x0.001" / "best.safetensors", bb, meta={"version": "0.0.1"},
                             relative_to=work)
     kept = ship("default", work_dir=work, out_dir=tmp_path / "kept", scale=SCALE, workers=1, show_progress=False,
                 backbone=bb)
     assert (work / "runs" / "default-x0.001-on-backbone" / "profile_summary.json").is_file()
-    assert kept["backbone"]["weights"] == "backbones/bb.pt" and kept["backbone"]["version"] == "0.0.1"
+    assert kept["backbone"]["weights"] == "backbones/bb.safetensors" and kept["backbone"]["version"] == "0.0.1"
     assert kept["backbone"]["train_config"] == kept["train_config"] == own["train_config"]
     assert kept["backbone"]["epoch"] == own["epoch"] and kept["seed"] == own["seed"] == 4
     assert kept["data"] == own["data"] == "data/paper-x0.001"
     assert kept["train_seconds"] == pytest.approx(own["train_seconds"] + kept["profile_head"]["head_seconds"])
-    kreg = Regressor.from_checkpoint(tmp_path / "kept" / "default.pt")
+    kreg = Regressor.from_checkpoint(tmp_path / "kept" / "default.safetensors")
     assert kreg.model.profile_head is not None
-    bb_state = torch.load(bb, weights_only=True)["state_dict"]  # the backbone's weights, the head's beside them
-    kept_state = torch.load(tmp_path / "kept" / "default.pt", weights_only=True)["state_dict"]
+    bb_state = load_checkpoint(bb, require=())["state_dict"]  # the backbone's weights, the head's beside them
+    kept_state = load_checkpoint(tmp_path / "kept" / "default.safetensors", require=())["state_dict"]
     assert all(torch.equal(kept_state[k], v) for k, v in bb_state.items())
     assert any(k.startswith("profile_head.") for k in kept_state) and len(kept_state) > len(bb_state)
 

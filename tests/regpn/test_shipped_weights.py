@@ -1,7 +1,8 @@
-"""The shipped regressor (regpn/weights/default.pt) on a freshly generated test set (seed never used in training).
+"""The shipped regressor (regpn/weights/default.safetensors) on a freshly generated test set (a seed never
+used in training).
 
 Thresholds sit just under the values measured on this set (the comment below; larger sets:
-benchmarks/RESULTS.md), so a regression in the weights or the predictor shows up.
+RESULTS.md), so a regression in the weights or the predictor shows up.
 """
 from __future__ import annotations
 
@@ -38,8 +39,8 @@ def reg():
 
 
 def test_weights_are_small_and_described(reg):
-    w = regpn.predict.WEIGHTS_DIR
-    assert (w / "default.pt").stat().st_size < 8e6
+    w = regpn.checkpoint.WEIGHTS_DIR
+    assert (w / "default.safetensors").stat().st_size < 8e6
     meta = json.loads((w / "default.json").read_text())
     assert meta["model"] == "regpn_plus" and meta["preset"] == "paper" and meta["total_train_seconds"] <= 3600
     assert reg.model.name == "regpn_plus"

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from regpn.checkpoint import load_checkpoint
 from regpn.evaluate import format_table, mean_predictor, param_metrics, shape_cd_iou
 from regpn.params import get_preset
 from regpn.predict import Regressor
@@ -124,20 +125,20 @@ def test_train_checkpoint_resume_and_predict(tiny_data, tmp_path, model):
                       points=128, model_kwargs=TINY[model])
     s1 = train(cfg, show_progress=False)
     assert s1["epochs_run"] == 2 and s1["steps"] == 2 * (60 // 16)
-    for f in ("last.pt", "best.pt", "curves.png", "config.json", "history.json", "summary.json"):
+    for f in ("last.safetensors", "best.safetensors", "curves.png", "config.json", "history.json", "summary.json"):
         assert (out / f).is_file(), f
     hist = json.loads((out / "history.json").read_text())
     assert all(np.isfinite(h["train_loss"]) and np.isfinite(h["val_loss"]) for h in hist)
     # determinism: same seed, same config -> same weights
     out2 = tmp_path / (model + "_b")
     train(TrainConfig(**{**cfg.__dict__, "out": str(out2)}), show_progress=False)
-    a = torch.load(out / "last.pt", weights_only=True)["state_dict"]
-    b = torch.load(out2 / "last.pt", weights_only=True)["state_dict"]
+    a = load_checkpoint(out / "last.safetensors", require=())["state_dict"]
+    b = load_checkpoint(out2 / "last.safetensors", require=())["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     # resume continues from epoch 2 to 3
     s3 = train(TrainConfig(**{**cfg.__dict__, "epochs": 3, "resume": True}), show_progress=False)
     assert s3["epochs_run"] == 3 and s3["steps"] == 3 * (60 // 16)
-    reg = Regressor.from_checkpoint(out / "best.pt")
+    reg = Regressor.from_checkpoint(out / "best.safetensors")
     clouds = np.load(tiny_data / "test.npz")["points"]
     p = reg.predict(clouds)
     assert p.shape == (8, 10) and np.all(np.isfinite(p))
@@ -171,8 +172,8 @@ def test_augmented_training_with_extra_data(tiny_data, tmp_path):
     assert s["steps"] == (2 * 60) // 16  # the extra folder's train split is added
     assert np.isfinite(s["final"]["val_loss"])
     train(TrainConfig(out=str(tmp_path / "b"), **base), show_progress=False)
-    a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["state_dict"]
-    b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)["state_dict"]
+    a = load_checkpoint(tmp_path / "a" / "last.safetensors", require=())["state_dict"]
+    b = load_checkpoint(tmp_path / "b" / "last.safetensors", require=())["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)  # augmentation is seeded
     with pytest.raises(ValueError, match="pool"):
         d = tmp_path / "nopool"
@@ -183,7 +184,7 @@ def test_augmented_training_with_extra_data(tiny_data, tmp_path):
 
 
 def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
-    """SIGINT during `regpn train`: exit 130, a one-line message, and last.pt from which --resume
+    """SIGINT during `regpn train`: exit 130, a one-line message, and last.safetensors from which --resume
     reaches the same weights as a run that was never interrupted."""
     import os
     import signal
@@ -200,14 +201,14 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     proc = subprocess.Popen([*cmd, "--epochs", str(target)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "COLUMNS": "200"})
     t0 = time.time()
-    while not (out / "last.pt").is_file() and time.time() - t0 < 120 and proc.poll() is None:
+    while not (out / "last.safetensors").is_file() and time.time() - t0 < 120 and proc.poll() is None:
         time.sleep(0.05)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "continue with --resume" in err
-    ck = torch.load(out / "last.pt", weights_only=True)
+    ck = load_checkpoint(out / "last.safetensors", require=())
     done = ck["epoch"] + 1  # finished epochs; partial_epoch holds the cut one
     assert "partial_epoch" in ck and 0 < done < target
     r = subprocess.run([*cmd, "--epochs", str(target), "--resume"], capture_output=True, text=True, timeout=480)
@@ -215,8 +216,8 @@ def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     ref = tmp_path / "ref"
     train(TrainConfig(model="regpn_plus", data=str(tiny_data), out=str(ref), epochs=target, batch=4, lr=3e-3,
                       seed=3, threads=1, points=128, model_kwargs=kw), show_progress=False)
-    a = torch.load(out / "last.pt", weights_only=True)
-    b = torch.load(ref / "last.pt", weights_only=True)
+    a = load_checkpoint(out / "last.safetensors", require=())
+    b = load_checkpoint(ref / "last.safetensors", require=())
     n_train = len(np.load(tiny_data / "train.npz")["params"])
     assert a["step"] == b["step"] == target * (n_train // 4) and "partial_epoch" not in a
     assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in b["state_dict"])
@@ -228,9 +229,9 @@ def test_resume_from_another_models_checkpoint_is_a_checkpoint_error(tiny_data, 
     base = dict(model="pointnet_mo", data=str(tiny_data), out=str(tmp_path / "r"), epochs=1, batch=16, threads=1,
                 points=128, model_kwargs=TINY["pointnet_mo"])
     train(TrainConfig(**base), show_progress=False)
-    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)  # training state is plain data
+    ck = load_checkpoint(tmp_path / "r" / "last.safetensors", require=())  # training state is plain data
     assert ck["epoch"] == 0 and isinstance(ck["optimizer"]["state"], dict)
     with pytest.raises(CheckpointError, match="does not fit this run's pointnet_mo model") as err:
         train(TrainConfig(**{**base, "epochs": 2, "resume": True, "model_kwargs": {"width": 0.25}}),
               show_progress=False)
-    assert "\n" not in str(err.value) and "last.pt" in str(err.value)
+    assert "\n" not in str(err.value) and "last.safetensors" in str(err.value)
