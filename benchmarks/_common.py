@@ -1,5 +1,11 @@
 """Shared helpers for benchmark scripts: machine/commit info and result files.
 
+One current result per benchmark: a run writes ``benchmarks/results/<name>.json`` (and the script's
+``<name>.md`` beside it, named by :func:`result_path`), replacing the previous run; the history is the git log.
+A script's default name is its benchmark's name. A run over a subset of the benchmark (fewer models, fewer
+objects, ...) is marked with :func:`mark_partial` (or :func:`mark_partial_if_subset`) and writes
+``<name>_partial.{json,md}`` instead, which git ignores, so it never replaces the current result.
+
 Result files never carry absolute paths of the machine that wrote them: :func:`write_result` (and the
 scripts' markdown / text reports, through :func:`relative_paths`) store paths relative to the repository
 root (``out/benchmarks/...``; the data folder beside the repository as ``../shared/...``).
@@ -10,7 +16,9 @@ import json
 import os
 import platform
 import re
+import shlex
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -89,12 +97,75 @@ def _path_prefixes() -> list[tuple[re.Pattern, str]]:
 _PATH_PREFIXES = _path_prefixes()
 
 
-def write_result(name: str, payload: dict) -> Path:
-    """Write ``benchmarks/results/<name>.json``: name, date, commit, machine and ``payload``, paths relative."""
+_PARTIAL_REASONS: list[str] = []
+
+
+def mark_partial(reason: str) -> None:
+    """Mark this run as partial (``reason``, e.g. ``"--models 067,068"``): its results go to ``<name>_partial``."""
+    _PARTIAL_REASONS.append(reason)
+
+
+def mark_partial_if_subset(args, parser, *dests: str) -> list[str]:
+    """Mark the run partial when one of the options ``dests`` (argparse ``dest`` names) selects a subset.
+
+    A numeric option counts when it is smaller than its default (``--n 8`` of 50), any other when it differs
+    from its default (``--models 067``, ``--variants clean``). Returns the reasons found (also recorded).
+    """
+    reasons = []
+    for dest in dests:
+        value, default = getattr(args, dest), parser.get_default(dest)
+        numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if (numeric and isinstance(default, (int, float)) and value < default) or (not numeric and value != default):
+            reasons.append(f"--{dest.replace('_', '-')} {value}")
+    for reason in reasons:
+        mark_partial(reason)
+    return reasons
+
+
+def is_partial() -> bool:
+    return bool(_PARTIAL_REASONS)
+
+
+def result_name(name: str) -> str:
+    """The file stem a result called ``name`` is written under: ``name``, or ``name_partial`` for a partial run."""
+    return f"{name}_partial" if is_partial() and not name.endswith("_partial") else name
+
+
+def result_path(name: str, suffix: str = ".json") -> Path:
+    """``benchmarks/results/<result_name(name)><suffix>``: where a script writes its ``.md`` (or other) file."""
+    return RESULTS / f"{result_name(name)}{suffix}"
+
+
+def machine_class() -> str:
+    """The kind of machine, without naming it: ``"x86_64, 2 cores, Linux"``."""
+    return f"{platform.machine() or 'unknown'}, {os.cpu_count()} cores, {platform.system() or 'unknown'}"
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command that ran this benchmark, as typed from the repository root: ``python benchmarks/x.py ...``."""
+    argv = list(sys.argv if argv is None else argv)
+    if not argv:
+        return "python"
+    script = relative_paths(str(Path(argv[0]).resolve())) if argv[0] else argv[0]
+    return shlex.join(["python", script, *(relative_paths(a) for a in argv[1:])])
+
+
+def write_result(name: str, payload: dict, *, partial: bool | None = None) -> Path:
+    """Write ``benchmarks/results/<name>.json`` (``<name>_partial.json`` for a partial run) and return its path.
+
+    The file holds the benchmark's name, the date (UTC), the commit, the command line, the machine class and
+    details, whether the run was partial (and why), then ``payload``; paths are stored relative to the
+    repository. ``partial=True`` marks the run partial here (as :func:`mark_partial` does); by default the
+    marks made so far decide.
+    """
+    if partial:
+        mark_partial("write_result(partial=True)")
     RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{name}.json"
+    path = result_path(name)
     doc = relative_paths({"benchmark": name, "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                          "commit": commit_id(), "machine": machine_info(), **payload})
+                          "commit": commit_id(), "command": command_line(), "machine_class": machine_class(),
+                          "machine": machine_info(), "partial": is_partial(),
+                          **({"partial_reasons": list(_PARTIAL_REASONS)} if is_partial() else {}), **payload})
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n")
     os.replace(tmp, path)

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import DATA, REPO, fmt, run_fit, scad_primitive_count, table  # noqa: E402
 
 NAME = "cad_export"
@@ -146,6 +146,7 @@ def main() -> None:
     ap.add_argument("--refit", action="store_true", help="fit again even where a tree.json is kept")
     ap.add_argument("--fit-only", action="store_true", help="only fit (and keep) the trees")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "models")
     models = args.models.split(",") if args.models else sorted(p.name for p in args.data.iterdir()
                                                                if (p / "scan.ply").is_file())
     args.out.mkdir(parents=True, exist_ok=True)
@@ -166,7 +167,7 @@ def main() -> None:
     summary = summarize(rows)
     config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     path = write_result(NAME, {"config": config, "summary": summary, "rows": rows})
-    (RESULTS / f"{NAME}.md").write_text(relative_paths(markdown(rows, summary)))
+    result_path(NAME, ".md").write_text(relative_paths(markdown(rows, summary)))
     print(f"wrote {path}")
 
 

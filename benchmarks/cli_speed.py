@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, commit_id, relative_paths, write_result  # noqa: E402
+from _common import REPO, commit_id, mark_partial_if_subset, relative_paths, write_result  # noqa: E402
 
 IMPORTS = ("import csgfit; import open3d, scipy.optimize, scipy.spatial, trimesh, manifold3d; "
            "import csgfit.cli, csgfit.api, csgfit.stages")  # csgfit first, as in the CLI (csgfit._open3d_import)
@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=300.0)
     ap.add_argument("--name", default="cli_speed")
     args = ap.parse_args(argv)
+    mark_partial_if_subset(args, ap, "models")
 
     scans = Path(args.scans)
     models = [m for m in args.models.split(",") if m] or sorted(

@@ -1,4 +1,4 @@
-"""What the regressor start contributes to the fit stage, measured on REAL pipeline clusters (issue 3).
+"""What the regressor start contributes to the fit stage, measured on REAL pipeline clusters.
 
     python benchmarks/cluster_starts.py [--scenes 10] [--scene-variants clean,noisy] [--models all|a,b]
                                         [--limit N] [--external-variants clean,noisy] [--weights default]
@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import DATA, VARIANTS as EXT_VARIANTS, fmt, table  # noqa: E402
 
 SCENE_VARIANTS = {"clean": {}, "noisy": {"noise": 0.005, "outliers": 0.01}, "partial": {"n_views": 3}}
@@ -218,7 +218,7 @@ def main() -> None:
     ap.add_argument("--external-variants", default="clean,noisy", help="scan.ply (clean), scan_noisy.ply (noisy)")
     ap.add_argument("--data", default=str(DATA))
     ap.add_argument("--pipeline", default="default")
-    ap.add_argument("--weights", default="default", help="regpn/weights/<NAME>.pt via regpn.load_default(NAME)")
+    ap.add_argument("--weights", default="default", help="regpn/weights/<NAME>.safetensors via regpn.load_default(NAME)")
     ap.add_argument("--all-segments", action="store_true", help="also fit the segments the stage does not fit")
     ap.add_argument("--max-other", type=int, default=2,
                     help="with --all-segments: most extra segments per kind and cloud (largest first)")
@@ -227,10 +227,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="pipeline seed (segmentation and fit)")
     ap.add_argument("--out-name", default=None, help="result name (default cluster_starts[_<weights>])")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "scenes", "scene_variants", "models", "external_variants")
+    if args.limit:
+        mark_partial(f"--limit {args.limit}")
 
     import torch
 
     import regpn
+    from regpn.checkpoint import shipped_weights
     from csgfit.api import load_pipeline
     from regpn.threads import thread_limit
     from csgfit.exchange.io import read_cloud
@@ -243,7 +247,7 @@ def main() -> None:
     fit_params = dict(cfg.fit.params.to_dict())
     model = regpn.load_default(args.weights)
     model.threads = args.threads
-    wpath = Path(regpn.__file__).resolve().parent / "weights" / f"{args.weights}.pt"
+    wpath = shipped_weights(args.weights)
     weights_info = {"name": args.weights, "sha256": hashlib.sha256(wpath.read_bytes()).hexdigest()[:16],
                     "preset": getattr(model.preset, "name", str(model.preset)),
                     **{k: model.meta.get(k) for k in ("model", "data", "epoch", "steps", "preset")}}
@@ -359,7 +363,7 @@ def main() -> None:
               "segmentation_seconds": seg_seconds}
     name = args.out_name or ("cluster_starts" if args.weights == "default" else f"cluster_starts_{args.weights}")
     path = write_result(name, {"config": config, "summary": summary, "mM_distribution": dist, "rows": rows})
-    md = ["# Regressor start on real pipeline clusters (issue 3)", "",
+    md = ["# Regressor start on real pipeline clusters", "",
           f"Config: `{json.dumps(relative_paths(config), default=str)}`",
           "", "## Summary", "", legend, "", table(SUMMARY_HEADER, body, markdown=True), "",
           "## Regressor (m, M) on the clusters", "",
@@ -373,8 +377,8 @@ def main() -> None:
     if fails:
         md += ["## Failed fits", "", table(["cloud", "seg", "kind", "stage", "mode", "error"], fails, markdown=True), ""]
     md += [f"{len(rows)} cluster(s) from {len(clouds)} cloud(s); {total:.0f} s in all.", ""]
-    (RESULTS / f"{name}.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / (name + '.md')}")
+    result_path(name, ".md").write_text("\n".join(md))
+    print(f"wrote {path} and {result_path(name, '.md')}")
 
 
 if __name__ == "__main__":

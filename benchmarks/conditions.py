@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, commit_id, relative_paths, write_result  # noqa: E402
+from _common import RESULTS, commit_id, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 
 _NOISY = dict(noise_frac=0.0005, registration_frac=0.0005, registration_deg=0.05, stray_frac=0.005)
 #: name -> scanner settings (csgfit.synthetic.scanner.ScannerConfig fields) + ``offset`` (mm added to every coordinate).
@@ -118,6 +118,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--name", default="conditions")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "conditions")
     conds = [c for c in args.conditions.split(",") if c]
     unknown = sorted(set(conds) - set(CONDITIONS))
     if unknown:
@@ -151,7 +152,7 @@ def main() -> None:
     doc = (f"# Scan conditions (default pipeline, {len(kinds())} scene kinds per condition)\n\n"
            f"Config: `{json.dumps(relative_paths(payload['config']))}`\n\n{table}\n\n"
            f"## Lowest IoU\n\n| condition | kind | verdict | prims | CD_norm | IoU |\n|---|---|---|---|---|---|\n{wt}\n")
-    (RESULTS / f"{args.name}.md").write_text(doc)
+    result_path(args.name, ".md").write_text(doc)
     print("\n" + table)
     print(f"wrote {path.relative_to(RESULTS.parents[1])}")
 

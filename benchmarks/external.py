@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "inversecsg"
@@ -257,6 +257,7 @@ def main() -> None:
     ap.add_argument("--baselines-only", action="store_true", help="score the baselines only (checks the evaluator)")
     ap.add_argument("--name", default=None, help="results file name (default external / external_baselines)")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "models", "variants")
 
     from csgfit.exchange.io import read_cloud
     from csgfit.metrics import load_mesh
@@ -362,8 +363,8 @@ def main() -> None:
     if rows:
         md += ["## Per model", "", table(model_header, model_body, markdown=True), ""]
     md += ["## Baselines per model", "", table(base_header, base_body, markdown=True), ""]
-    (RESULTS / f"{result_name}.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / (result_name + '.md')}")
+    result_path(result_name, ".md").write_text("\n".join(md))
+    print(f"wrote {path} and {result_path(result_name, '.md')}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The guard's scan distances of finished benchmark fits, beside the ground truth's verdict on them.
 
-    python benchmarks/guard_calibration.py --result benchmarks/results/scans_<commit>.json
-                                           [--out out/benchmarks/scans_<commit>] [--workers 2] [--name NAME]
+    python benchmarks/guard_calibration.py --result benchmarks/results/scans.json
+                                           [--out out/benchmarks/scans] [--workers 2] [--name NAME]
 
 For every csgfit row of a ``benchmarks/scans.py`` result, the fit's saved mesh (``<out>/<model>/<setting>.ply``)
 is checked again against its saved scan (``<setting>_scan.ply``) the way the pipeline's guard checks it
@@ -10,7 +10,7 @@ seed 0), with the code of this checkout. Each row gets the surface -> scan means
 surface sample (``extra``) and over the exposed ones only (``open_extra``, what the verdict bounds by
 ``GOOD_EXTRA``), and the unsupported share; the summary gives their percentiles on the fits close to the ground
 truth (CD <= 0.008 and, where scored, IoU >= 0.9) and on the others, and which fits a bound would flag.
-Writes benchmarks/results/<name>.json (default ``guard_calibration_<result name>``).
+Writes benchmarks/results/<name>.json (default ``guard_calibration``).
 """
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def main() -> None:
               + (f"; far: median {f['p50']:.4f}" if f else ""))
     for k, v in flagged.items():
         print(f"  {k:<18} flags {v['far']} far fits and {len(v['close'])} close ones {v['close']}")
-    name = args.name or f"guard_calibration_{Path(args.result).stem}"
+    name = args.name or "guard_calibration"
     write_result(name, {"config": {**vars(args), "close_cd": CLOSE_CD, "close_iou": CLOSE_IOU},
                         "summary": summary, "flagged": flagged, "fits": fits})
 

@@ -1,6 +1,6 @@
 """The shipped regressor: throughput and robustness (both modes) on freshly generated paper-preset test sets.
 
-    python benchmarks/regressor.py [--n 300] [--threads 2] [--weights default] [--baseline OLD.pt]
+    python benchmarks/regressor.py [--n 300] [--threads 2] [--weights default] [--baseline OLD.safetensors]
                                    [--conditions clean,noise 0.5%,...] [--seed0 1000] [--speed-only] [--name NAME]
 
 Throughput: clouds/s of Regressor.predict on 1,024 clouds (batch 256), network alone and with refinement,
@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 
 CONDITIONS = {
     "clean": {},
@@ -48,12 +48,13 @@ def main() -> None:
     ap.add_argument("--speed-only", action="store_true",
                     help="throughput only (writes benchmarks/results/regressor_speed[_<weights>].json)")
     ap.add_argument("--baseline", default=None,
-                    help="another weights file (.pt) evaluated on the same clouds, e.g. an earlier version")
+                    help="another weights file (.safetensors) evaluated on the same clouds, e.g. an earlier version")
     ap.add_argument("--name", default=None,
                     help="result name (default regressor[_speed] for the default weights, else with _<weights>)")
     ap.add_argument("--conditions", default=",".join(CONDITIONS), help="comma-separated subset of the conditions")
     ap.add_argument("--seed0", type=int, default=1000, help="test set seed of the first condition (+ k for the k-th)")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "n", "conditions")
     wanted = [c.strip() for c in args.conditions.split(",") if c.strip()]
     unknown = sorted(set(wanted) - set(CONDITIONS))
     if unknown:
@@ -64,6 +65,7 @@ def main() -> None:
 
     import regpn
     import regpn.predict
+    from regpn.checkpoint import load_checkpoint, shipped_weights
     from regpn.evaluate import format_table, full_report
     from regpn.models import build_model
     from regpn.synth import SynthConfig, generate_split
@@ -75,10 +77,10 @@ def main() -> None:
 
     # throughput: Regressor.predict (BatchNorm folded; chunks of 32 clouds on `threads` worker threads with one
     # intra-op thread each) against the unchunked path measured in the same run: the unfolded model, one
-    # call per batch of 256 clouds with `threads` intra-op threads (the predictor before commit 66a1601; it
-    # shares the current layer code, so the amax pooling and the ball-query change speed up both sides).
+    # call per batch of 256 clouds with `threads` intra-op threads (the plain, unchunked predictor; it
+    # shares the current layer code, so changes to the layers speed up both sides).
     big = generate_split(SynthConfig(preset=preset), 1024, 999, "test", workers=2)["points"]
-    ck = torch.load(regpn.predict.WEIGHTS_DIR / f"{args.weights}.pt", map_location="cpu", weights_only=False)
+    ck = load_checkpoint(shipped_weights(args.weights))
     raw = build_model(ck["model"], **ck["config"])
     raw.load_state_dict(ck["state_dict"])
     raw.eval()
@@ -93,8 +95,8 @@ def main() -> None:
         best = min(_seconds(fn) for _ in range(repeats))
         return n_clouds / best
 
-    # the set-abstraction index ops before commit 3c12dfa (FPS as a torch loop, ball query on exact pairwise
-    # distances, no blocks of centres), swapped in for a third path in the same run
+    # plain set-abstraction index ops (FPS as a torch loop, ball query on exact pairwise distances, no blocks
+    # of centres), swapped in for a third path in the same run
     import regpn.models.layers as layers
     from regpn.ops.grouping import square_distance
     from regpn.ops.sampling import _fps
@@ -187,7 +189,7 @@ def main() -> None:
                  f"ratio x{speed['speed_vs_baseline']:.2f} (median of the rounds' ratios)." if base_runs else "")
               + (f" Rows marked `baseline` are {relative_paths(args.baseline)} on the same clouds." if base else "")
               + f"\n\n{table}\n")
-        (RESULTS / f"{name}.md").write_text(md)
+        result_path(name, ".md").write_text(md)
         write_result(name, {"config": vars(args), "speed": speed, "conditions": CONDITIONS, "results": results,
                             "conditions_done": list(done), "complete": not left})
         return md

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result  # noqa: E402
+from _common import mark_partial_if_subset, write_result  # noqa: E402
 from speed import measure  # noqa: E402
 
 
@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--kind", default="flange")
     ap.add_argument("--timeout", type=float, default=900.0)
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "sizes")
     scene, rows = measure(args.sizes, threads=args.threads, kind=args.kind, timeout=args.timeout)
     ok = [r for r in rows if r["fit"].get("status") == "ok" and r["reference"].get("status") == "ok"]
     slopes = {}

@@ -1,9 +1,9 @@
 """Where the scan benchmark misses its goals, per model: which models pull each mean past its goal, at which
 step of the input ladder each one loses, and what the fit got wrong there.
 
-    python benchmarks/scan_misses.py [--scans scans_6053210] [--external external_24d03f5]
-                                     [--cli cli_speed_6053210] [--notes benchmarks/scan_misses_notes.yaml]
-                                     [--replace scans_X_rerun,...] [--pictures 8] [--name scan_misses_6053210]
+    python benchmarks/scan_misses.py [--scans scans] [--external external]
+                                     [--cli cli_speed] [--notes benchmarks/scan_misses_notes.yaml]
+                                     [--replace scans_X_rerun,...] [--pictures 8] [--name scan_misses]
 
 Reads committed result files only (benchmarks/results/<name>.json); ``--pictures N`` also draws, from the
 meshes the scan run left in its ``out`` folder, the N models that cost the full_clean and the top4_noisy IoU most
@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, RESULTS, relative_paths, write_result  # noqa: E402
+from _common import REPO, RESULTS, relative_paths, result_path, write_result  # noqa: E402
 from external import fmt, table  # noqa: E402
 
-#: issue goals per setting (mean over the InverseCSG models; IoU where it is scored)
+#: the goals per setting (mean over the InverseCSG models; IoU where it is scored)
 GOALS = {"uniform_xyz": {"iou": 0.95, "cd": 0.004}, "full_clean": {"iou": 0.95, "cd": 0.004},
          "full_noisy": {"iou": 0.93, "cd": 0.005}, "top4_noisy": {"iou": 0.85, "cd": 0.008}}
 LADDER = ("exact", "uniform_xyz", "full_clean", "full_noisy", "top4_noisy")
@@ -282,9 +282,9 @@ def markdown(doc: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scans", default="scans_6053210")
-    ap.add_argument("--external", default="external_24d03f5")
-    ap.add_argument("--cli", default="cli_speed_6053210")
+    ap.add_argument("--scans", default="scans")
+    ap.add_argument("--external", default="external")
+    ap.add_argument("--cli", default="cli_speed")
     ap.add_argument("--notes", default=str(REPO / "benchmarks" / "scan_misses_notes.yaml"))
     ap.add_argument("--replace", default="", help="comma-separated results files whose rows replace --scans' rows")
     ap.add_argument("--pictures", type=int, default=0)
@@ -304,7 +304,7 @@ def main() -> None:
     models = ladder(scans, external)
     walls = wall_thickness(REPO / scans["config"]["data"])
     goals = [goal_table(models, s, m, GOALS[s][m], notes, walls) for s in GOALS for m in ("iou", "cd")]
-    name = args.name or f"scan_misses_{scans['commit'][:7]}"
+    name = args.name or "scan_misses"
     doc = {"scans": scans["benchmark"], "replaced_by": [d["benchmark"] for d in replaced],
            "external": external["benchmark"], "cli": cli["benchmark"],
            "scans_commit": scans["commit"], "goals": goals, "hull": hull_check(scans), "speed": speed(cli, scans),
@@ -318,7 +318,7 @@ def main() -> None:
             doc["pictures"][png.name] = drawn
     write_result(name, doc)
     text = markdown(doc)
-    (RESULTS / f"{name}.md").write_text(relative_paths(text) + "\n")
+    result_path(name, ".md").write_text(relative_paths(text) + "\n")
     print(text)
 
 

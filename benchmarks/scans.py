@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import (DATA, REPO, diagnose, evaluate_row, fit_fields, fmt, run_fit, scad_primitive_count,  # noqa: E402
                       summarize, table)
 
@@ -220,6 +220,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / "scans"), help="clouds and predicted meshes")
     ap.add_argument("--name", default="scans", help="results file name")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "settings", "models", "scenes")
 
     from regpn.threads import thread_limit
 
@@ -392,8 +393,8 @@ def main() -> None:
           "## Seconds per stage (csgfit, means)", "", table(stage_header, stage_body, markdown=True), "",
           "## Worst 5 per setting (by CD_norm)", "", table(model_header, worst_body, markdown=True), "",
           "## Per model", "", table(model_header, model_body, markdown=True), ""]
-    (RESULTS / f"{args.name}.md").write_text(relative_paths("\n".join(md)))
-    print(f"wrote {path} and {RESULTS / (args.name + '.md')}")
+    result_path(args.name, ".md").write_text(relative_paths("\n".join(md)))
+    print(f"wrote {path} and {result_path(args.name, '.md')}")
 
 
 def _preset_dict(name: str) -> dict:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import (BASELINES, REPO, baseline_meshes, diagnose, evaluate_row, fit_fields, fmt, run_fit,  # noqa: E402
                       summarize, table)
 
@@ -55,6 +55,7 @@ def main() -> None:
     ap.add_argument("--pipeline", default="default")
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / "scenes"), help="scans and predicted meshes")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "n", "variants")
 
     from csgfit.exchange.io import write_cloud
     from csgfit.metrics import valid
@@ -146,8 +147,8 @@ def main() -> None:
           table(SUMMARY_HEADER, body, markdown=True), "", "## Per kind (csgfit)", "",
           table(kind_header, kind_body, markdown=True), "", "## Per scene", "",
           table(scene_header, scene_body, markdown=True), ""]
-    (RESULTS / "scenes.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / 'scenes.md'}")
+    result_path("scenes", ".md").write_text("\n".join(md))
+    print(f"wrote {path} and {result_path('scenes', '.md')}")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO, RESULTS, relative_paths, write_result  # noqa: E402
+from _common import REPO, relative_paths, result_path, write_result  # noqa: E402
 from external import DATA, evaluate_row, fmt, table  # noqa: E402
 
 
@@ -91,7 +91,7 @@ def main() -> None:
                       f"Seeds {args.seeds}; the least cd_seen picks the best CD in {n_best} of {len(cases)} cases.", "",
                       table(["setting", "model", "first verdict", "first CD", "first IoU", "picked seed", "picked CD",
                              "picked IoU", "best CD", "picked = best"], body, markdown=True), ""])
-    (RESULTS / f"{args.name}.md").write_text(relative_paths(text) + "\n")
+    result_path(args.name, ".md").write_text(relative_paths(text) + "\n")
     print(text)
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, commit_id, relative_paths, write_result  # noqa: E402
+from _common import commit_id, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import fmt, table  # noqa: E402
 
 KINDS = ("plate_holes", "flange", "l_bracket", "block_pocket", "pipe_tee", "shaft_collar")
@@ -138,6 +138,7 @@ def main() -> None:
     ap.add_argument("--pipeline", default="default")
     ap.add_argument("--name", default="snap", help="result name")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "n")
 
     import warnings
 
@@ -218,8 +219,8 @@ def main() -> None:
           "fits whose scan CD rose with snapping); `part CD` and `IoU` (means) against the ground-truth mesh.", "",
           table(header, body, markdown=True), "", "## Per scene", "",
           table(scene_header, scene_body, markdown=True), ""]
-    (RESULTS / f"{args.name}.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / (args.name + '.md')}")
+    result_path(args.name, ".md").write_text("\n".join(md))
+    print(f"wrote {path} and {result_path(args.name, '.md')}")
 
 
 def summarize(rows: list) -> dict:

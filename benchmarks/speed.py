@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result  # noqa: E402
+from _common import mark_partial_if_subset, write_result  # noqa: E402
 from external import REPO, child_env, fmt, run_fit, table  # noqa: E402
 
 REFERENCE = r"""
@@ -128,6 +128,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per subprocess")
     ap.add_argument("--pipeline", default="default")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "sizes")
 
     scene, rows = measure(args.sizes, threads=args.threads, kind=args.kind, repeat=args.repeat,
                           timeout=args.timeout, pipeline=args.pipeline)

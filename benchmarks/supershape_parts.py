@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, relative_paths, write_result  # noqa: E402
+from _common import mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import REPO, baseline_meshes, evaluate_row, fit_fields, fmt, run_fit, summarize, table  # noqa: E402
 
 NAME = "supershape_parts"
@@ -111,6 +111,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "out" / "benchmarks" / NAME), help="scans and predicted meshes")
     ap.add_argument("--name", default=NAME, help="result file stem in benchmarks/results/")
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "n", "variants")
 
     from csgfit.report.describe import section_kind
     from csgfit.synthetic.freeform_parts import FREEFORM_KINDS, body_symmetry
@@ -218,8 +219,8 @@ def main() -> None:
           "Failures counted (F=0, IoU=0, CD_norm=1.0); the hull is that of the same scan points.", "",
           table(header, body, markdown=True), "", "## Per kind", "", table(kind_header, kind_body, markdown=True), "",
           "## Per part", "", table(part_header, part_body, markdown=True), ""]
-    (RESULTS / f"{args.name}.md").write_text("\n".join(md))
-    print(f"wrote {path} and {RESULTS / (args.name + '.md')}")
+    result_path(args.name, ".md").write_text("\n".join(md))
+    print(f"wrote {path} and {result_path(args.name, '.md')}")
 
 
 if __name__ == "__main__":

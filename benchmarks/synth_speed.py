@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_result  # noqa: E402
+from _common import mark_partial_if_subset, write_result  # noqa: E402
 
 from regpn.synth import SynthConfig, write_dataset  # noqa: E402
 
@@ -25,6 +25,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--pool", type=int, default=0)
     args = ap.parse_args()
+    mark_partial_if_subset(args, ap, "n")
     cfg = SynthConfig(preset="paper", points=512, pool=args.pool)
     n_train = int(args.n * 9300 / 11600)
     rows = {}

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, write_result  # noqa: E402
+from _common import RESULTS, result_path, write_result  # noqa: E402
 
 MODELS = ["pointnet_mo", "pointnet_mt", "regpn", "regpn_plus"]
 PAPER = {"pointnet_mo": "76.8 / 74.0 (3000 it.)", "pointnet_mt": "80.0 / 72.8 (2000 it.)",
@@ -63,14 +63,14 @@ def main() -> None:
             train(TrainConfig(model=m, data=str(data), out=str(runs / m), epochs=args.epochs or 40, batch=32,
                               lr=1e-3, seed=0, threads=args.threads,
                               time_budget=None if args.epochs else args.budget,
-                              resume=(runs / m / "last.pt").is_file()))
+                              resume=(runs / m / "last.safetensors").is_file()))
 
     test, tr = load_split(data, "test"), load_split(data, "train")
     pts, true = test["points"].numpy(), test["params"].double().numpy()
     preset = None
     rows, extra = {}, {}
     for m in MODELS:
-        reg = Regressor.from_checkpoint(runs / m / "best.pt")
+        reg = Regressor.from_checkpoint(runs / m / "best.safetensors")
         preset = reg.preset
         t = time.perf_counter()
         pred = reg.predict(pts)
@@ -108,7 +108,7 @@ def main() -> None:
     lines.append(f"| regpn_plus + refine | – | | | | | {extra['regpn_plus + refine']['clouds_per_s']:.0f} |")
     md = "\n".join(lines) + "\n"
     print(md)
-    (RESULTS / "table3.md").write_text(md)
+    result_path("table3", ".md").write_text(md)
     write_result("table3", {"config": vars(args), "reports": rows, "runs": extra, "paper_table3": PAPER})
 
 
