@@ -166,34 +166,25 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
 
     from .csg.serialize import InputSummary
     from .exchange.io import read_cloud
-    from .stages import ScanInput, build_chain
     from .exchange.validation import check_cloud
 
     t0 = time.perf_counter()
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer))
-                                or threads < 1):
-        raise ParameterError(f"threads must be an integer >= 1, got {threads!r}")
+    _check_seed_and_threads(seed, threads)
     cfg = load_pipeline(pipeline, overrides)
     c = read_cloud(cloud)
     points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
-    chain = build_chain(cfg)
     origin = local_origin(points)
-    # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
-    # torch regressor of a user's checkpoint holds its forward pass to one thread itself
-    with thread_limit(threads, torch=False):
-        result = chain.run(ScanInput(points - origin if origin.any() else points, normals), seed=int(seed),
-                           progress=progress)
-        guarded = _guarded(chain, result.output, int(seed))
-        out, check, retried, messages, attempts, extra, offered = _best_of_seeds(chain, result.output, guarded,
-                                                                                 int(seed), progress)
+    chain, result, best, notes = _run_chain(cfg, points - origin if origin.any() else points, normals, int(seed),
+                                            threads, progress)
+    out, check, retried, messages, attempts, extra, offered = best
     for message in messages:  # the kept attempt's only
         warnings.warn(message, FitWarning, stacklevel=2)
     build = out.build
     metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
     if attempts:
         metrics["attempts"] = attempts
+    if notes:  # what a stage went on without, and why, on any of the seeds tried
+        metrics["notes"] = list(notes)
     metrics["body"] = _body_metrics(offered, build.tree)  # what was offered, also when not kept
     timings = dict(result.timings)
     for section, seconds in extra.items():  # the poor fit's other seeds, stage by stage
@@ -206,6 +197,32 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
         mesh = None if mesh is None else mesh.copy().apply_translation(origin)
     return CSGFit(tree, metrics=metrics, timings=timings, pipeline=cfg, seed=int(seed),
                   input=InputSummary.from_points(points, file), mesh=mesh, details=out, origin=origin)
+
+
+def _check_seed_and_threads(seed, threads) -> None:
+    """ParameterError unless ``seed`` is an integer >= 0 and ``threads`` None or an integer >= 1 (not a bool)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer))
+                                or threads < 1):
+        raise ParameterError(f"threads must be an integer >= 1, got {threads!r}")
+
+
+def _run_chain(cfg, points, normals, seed: int, threads, progress):
+    """The pipeline's stages on the (local) points, guarded and retried with other seeds when poor
+    (:func:`_guarded`, :func:`_best_of_seeds`), within ``threads``: (the chain, the first run's result, what
+    :func:`_best_of_seeds` returns, the notes of every stage run)."""
+    from .notes import collecting_notes
+    from .stages import ScanInput, build_chain
+
+    # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
+    # torch regressor of a user's checkpoint holds its forward pass to one thread itself
+    with thread_limit(threads, torch=False), collecting_notes() as notes:
+        chain = build_chain(cfg)
+        result = chain.run(ScanInput(points, normals), seed=seed, progress=progress)
+        guarded = _guarded(chain, result.output, seed)
+        best = _best_of_seeds(chain, result.output, guarded, seed, progress)
+    return chain, result, best, notes
 
 
 def local_origin(points) -> np.ndarray:

@@ -327,8 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         os._exit(130)
     if console and _is_the_program():
         # every output is written and renamed into place: skip the interpreter's teardown of torch, open3d
-        # and the other extension modules (0.5-1.0 s for a script that only imports them; on a whole CLI fit of
-        # examples/hex_nut.ply farm-bench measured a median wall ratio of 0.98 against the previous exit)
+        # and the other extension modules, which is slow and has nothing of ours left to clean up
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
@@ -351,39 +350,66 @@ def _invoke(args: list[str], run: _Run) -> int:
 # ------------------------------------------------------------------------------------------------
 def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None,
          report=None, report_timings=False, snap=None):
-    import warnings
-
-    from ._atomic import check_output_path
-    from .api import fit_primitives
-    from .exceptions import ExportWarning, FallbackError, FitWarning, OutputError, ParameterError
+    """The ``fit`` command's body: check the outputs, fit, write every output, summarise."""
+    from .exceptions import FallbackError, ParameterError
 
     if report_timings and report is None:
         raise ParameterError("--report-timings needs --report")
+    _check_outputs(output, mesh=mesh, scad=scad, png=png, step=step, report=report)
+    t0 = time.perf_counter()
+    fit, notes = _fit_and_warn(scan, pipeline=pipeline, seed=seed, threads=threads, quiet=quiet, snap=snap)
+    writers = _writers(fit, scan, output, mesh=mesh, scad=scad, png=png, step=step, report=report,
+                       notes=notes, report_timings=report_timings)
+    _write_and_warn(run, writers)
+    if not quiet:
+        _summary(fit, time.perf_counter() - t0, verbose)
+    if strict and fit.metrics.get("fallback"):
+        raise FallbackError(f"the result is a fallback ({fit.metrics['fallback']}), not a fitted tree; its "
+                            f"outputs were written (--strict)")
+
+
+def _check_outputs(output, *, mesh, scad, png, step, report) -> None:
+    """Every output path writable, none named twice and each of a format we write: fail before minutes of work."""
+    from ._atomic import check_output_path
+    from .exceptions import OutputError
+
     outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"),
                                                              (step, "step"), (report, "report")) if p is not None]
-    dests = [check_output_path(p) for p, _ in outputs]  # fail before minutes of work
+    dests = [check_output_path(p) for p, _ in outputs]
     if len(set(dests)) != len(dests):
         raise OutputError("two outputs name the same file; give each output its own path")
     if mesh is not None:
         from .exchange.export import MESH_FORMATS
 
-        if mesh.suffix.lower() not in MESH_FORMATS:
-            raise OutputError(f"unsupported mesh extension {mesh.suffix or '(none)'!r} for {str(mesh)!r}; "
-                              f"expected one of {', '.join(MESH_FORMATS)}")
+        _check_extension(mesh, "mesh", MESH_FORMATS)
     if step is not None:
         from .exchange.step import STEP_EXTENSIONS
 
-        if step.suffix.lower() not in STEP_EXTENSIONS:
-            raise OutputError(f"unsupported STEP extension {step.suffix or '(none)'!r} for {str(step)!r}; "
-                              f"expected one of {', '.join(STEP_EXTENSIONS)}")
+        _check_extension(step, "STEP", STEP_EXTENSIONS)
     if report is not None:
         from .report.html import REPORT_EXTENSIONS
 
-        if report.suffix.lower() not in REPORT_EXTENSIONS:
-            raise OutputError(f"unsupported report extension {report.suffix or '(none)'!r} for {str(report)!r}; "
-                              f"expected one of {', '.join(REPORT_EXTENSIONS)}")
+        _check_extension(report, "report", REPORT_EXTENSIONS)
+
+
+def _check_extension(path: Path, what: str, extensions) -> None:
+    """OutputError unless ``path`` ends in one of ``extensions`` (case-insensitive)."""
+    from .exceptions import OutputError
+
+    if path.suffix.lower() not in extensions:
+        raise OutputError(f"unsupported {what} extension {path.suffix or '(none)'!r} for {str(path)!r}; "
+                          f"expected one of {', '.join(extensions)}")
+
+
+def _fit_and_warn(scan, *, pipeline, seed, threads, quiet, snap):
+    """Fit the scan with a line per stage (unless ``quiet``); each distinct FitWarning is printed as one yellow
+    line, any other warning goes back to Python's own handling. Returns (CSGFit, the FitWarning messages)."""
+    import warnings
+
+    from .api import fit_primitives
+    from .exceptions import FitWarning
+
     console = _console()
-    t0 = time.perf_counter()
 
     def progress(section, key, index, total, seconds):
         if quiet:
@@ -397,11 +423,18 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         warnings.simplefilter("always", FitWarning)
         fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress,
                              **({} if snap is None else {"assemble.snap": snap}))
+    notes: list[str] = []
     for w in caught:  # anything else goes back to Python's own handling
-        if issubclass(w.category, FitWarning):
-            _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)
-        else:
+        if not issubclass(w.category, FitWarning):
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        elif str(w.message) not in notes:  # one line per cause: a regressor failing on several clusters
+            notes.append(str(w.message))
+            _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)
+    return fit, notes
+
+
+def _writers(fit, scan, output, *, mesh, scad, png, step, report, notes, report_timings):
+    """(path, write(tmp path)) of every output asked for, the tree first."""
     writers: list[tuple[Path, Callable[[str], object]]] = [(output, fit.save)]
     if mesh is not None:
         from .exchange.export import export_mesh
@@ -420,8 +453,17 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         pts = fit.scan_points
         writers.append((png, lambda tmp: render_fit(pts, fit.to_mesh(), tmp, title=os.path.basename(str(scan)))))
     if report is not None:
-        notes = [str(w.message) for w in caught if issubclass(w.category, FitWarning)]
         writers.append((report, lambda tmp: fit.to_report(tmp, warnings=notes, timings=report_timings)))
+    return writers
+
+
+def _write_and_warn(run: _Run, writers) -> None:
+    """Write every output (:func:`_write_all`); an ExportWarning is printed as one yellow line, any other
+    warning goes back to Python's own handling."""
+    import warnings
+
+    from .exceptions import ExportWarning
+
     with warnings.catch_warnings(record=True) as written:
         warnings.simplefilter("always", ExportWarning)
         _write_all(run, writers)
@@ -430,11 +472,6 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
             _console().print(f"[yellow]warning: {w.message}[/yellow]", markup=True, highlight=False)
         else:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    if not quiet:
-        _summary(fit, time.perf_counter() - t0, verbose)
-    if strict and fit.metrics.get("fallback"):
-        raise FallbackError(f"the result is a fallback ({fit.metrics['fallback']}), not a fitted tree; its "
-                            f"outputs were written (--strict)")
 
 
 def _mesh(tree, output, resolution):
@@ -537,7 +574,7 @@ def _guard(run: _Run, fn: Callable[[], None]) -> None:
         raise
     except KeyboardInterrupt:
         _error(run, "interrupted", 130)
-    except Exception as exc:
+    except Exception as exc:  # the program's boundary: every error ends as one line and an exit code
         if run.interrupted:  # a Ctrl-C that a library turned into another exception
             _error(run, "interrupted", 130)
         if isinstance(exc, CsgfitError):

@@ -102,9 +102,11 @@ class FallbackError(CsgfitError):
 
 
 class FitWarning(UserWarning):
-    """A fit that is returned but is not what was asked for (the convex hull stood in for a tree that
-    explained the scan worse than it, or for no valid tree). The CLI prints it as one line; with ``--strict``
-    the run ends with :class:`FallbackError`."""
+    """A fit that is returned but is not what was asked for: the convex hull stood in for a tree that
+    explained the scan worse than it, or for no valid tree (with ``--strict`` the run then ends with
+    :class:`FallbackError`), or the fit went on without something and says why (no regressor, a failed
+    evaluation of the tree: :func:`csgfit.notes.fit_warning`, also kept in the fit's ``metrics["notes"]``).
+    The CLI prints it as one line."""
 
 
 class ExportWarning(UserWarning):

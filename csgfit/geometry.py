@@ -199,8 +199,9 @@ _KDTREES_KEPT = 4
 
 def kdtree(points):
     """A ``scipy.spatial.cKDTree`` of the points, the same object for the same contents while it is among the
-    last few asked for: a fit measures its scan against every mesh it checks (7 a fit, ~10 ms a tree of 20,000
-    points). Do not change the points of a tree from here (cKDTree keeps them)."""
+    last few asked for: a fit measures its scan against every mesh it checks, several a fit, and building the
+    tree each time would be paid again for the same points. Do not change the points of a tree from here
+    (cKDTree keeps them)."""
     from scipy.spatial import cKDTree
 
     P = np.ascontiguousarray(points)

@@ -1,5 +1,4 @@
-"""Scan-to-CSG evaluator: the reference definition of shared/benchmarks/README.md ("Metrics") and
-design/METRICS.md ("Scan to CSG").
+"""Scan-to-CSG evaluator: the reference definition of the metrics csgfit's benchmarks report (below).
 
     >>> from csgfit.metrics import evaluate_prediction
     >>> evaluate_prediction("mesh.off", fit.to_mesh(), score_iou=True)
@@ -211,7 +210,8 @@ def coverage(points, mesh, frac: float = TAU_FRAC, diag: float | None = None) ->
 
 
 def evaluate_prediction(gt_mesh_or_points, pr_mesh, *, score_iou: bool, points=None, n: int = N_SAMPLES) -> dict:
-    """All scan-to-CSG metrics of one prediction, with the README's failure convention.
+    """All scan-to-CSG metrics of one prediction; a missing or invalid prediction is scored as the failure the
+    definitions above give it.
 
     Parameters
     ----------

@@ -120,8 +120,8 @@ def fit_templates_only(data: Segmented, settings, *, seed: int = 0, output: Outp
     return _fit(data, settings, seed)
 
 
-#: Forward selection keeps this many partial trees: a strict greedy list (1) is brittle (CSG_NOTES lesson 2;
-#: measured on InverseCSG 144: label error 0.052 with 1 against 0.006 with 3).
+#: Forward selection keeps this many partial trees: a strict greedy list (1) is brittle, an early wrong pick
+#: cannot be undone (measured on InverseCSG 144: label error 0.052 with 1 against 0.006 with 3).
 GREEDY_BEAM = 3
 
 
@@ -156,8 +156,10 @@ def _fit_settings(params: Mapping):
     from .fit import FitConfig, load_regressor
 
     cfg = FitConfig(**params)
-    if "regressor" in cfg.multi_start:
-        load_regressor(str(cfg.weights))  # a bad checkpoint fails before any work (cached for the stage)
+    if "regressor" in cfg.multi_start and cfg.weights not in ("", "default"):
+        # a bad checkpoint fails before any work (cached for the stage); the shipped default, which may be
+        # absent, is loaded by the fit, which says so when it runs without it
+        load_regressor(str(cfg.weights))
     return cfg
 
 

@@ -128,14 +128,14 @@ STAGES: dict[str, dict[str, dict[str, Param]]] = {
     },
     "fit": {
         "regpn_refine": {
-            "weights": Param("str", "default", "regressor checkpoint: 'default' or a path to a .pt file"),
+            "weights": Param("str", "default", "regressor checkpoint: 'default' or a path to a .safetensors file"),
             "n_points": _int(512, 64, 8192, "points per cluster fed to the regressor (FPS resample)"),
             "multi_start": Param("list", ["regressor", "box", "cylinder"], "starting shapes for refinement",
                                  item=_str("regressor", _STARTS, "start"), length=(1, 5)),
             "refine_steps": _int(60, 0, 10_000, "refinement iterations per start (0: no refinement)"),
             "exponent_max": _float(100.0, 2.0, 1000.0, "upper bound of every exponent n (keeps boxes bounded)"),
             "body_weights": Param("str", "parts", "regressor of the part's free-form body (its symmetry m): a "
-                                  "shipped name or a path to a .pt file; '' for none"),
+                                  "shipped name or a path to a .safetensors file; '' for none"),
             "body_starts": Param("list", ["regressor", "symmetry", "rounded_box"], "starts of the part's body: "
                                  "the body regressor's m values, the measured symmetry harmonic, the rounded box",
                                  item=_str("regressor", _BODY_STARTS, "start"), length=(1, 3)),

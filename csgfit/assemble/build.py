@@ -1,4 +1,4 @@
-"""Assemble a CSG tree from detected surfaces and fitted primitives (CSG_NOTES lessons 1, 2, 4, 6).
+"""Assemble a CSG tree from detected surfaces and fitted primitives.
 
 1. candidates: boxes, cylinders, spheres, cavities and the free clusters' fitted primitives
    (:mod:`csgfit.assemble.candidates`);
@@ -23,7 +23,9 @@ from pipelines.schema import defaults
 from regpn.threads import budget
 
 from ..csg.evaluate import is_solid
+from ..exceptions import CsgfitError
 from ..geometry import frame_from_axis, kdtree, raycasting_scene, sample_surface, surface_distance
+from ..notes import error_cause, fit_warning
 from .candidates import (Candidate, dominant_frames, generate_candidates,
                          inside_matrix, surfaces_from_segments)
 from .holes import bore_joins, hole_wall, plane_holes
@@ -34,6 +36,10 @@ from .search import apply_sequence, search
 __all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree"]
 
 _D = defaults("assemble", "beam_labelled")
+#: What evaluating a tree of candidates raises when its solid cannot be built: ValueError (manifold3d rejected a
+#: primitive's or a boolean's mesh, :func:`regpn.supershape.to_manifold`) and CsgfitError (manifold3d reported an
+#: error status, :func:`csgfit.csg.evaluate.evaluate`). Anything else is a bug and propagates.
+EVALUATION_ERRORS = (ValueError, CsgfitError)
 
 
 @dataclass(frozen=True)
@@ -114,16 +120,7 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
         spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1]))
     tol = max(2.5 * noise_sigma, 1.5 * spacing, 1e-3 * diag)
 
-    surfaces = surfaces_from_segments(P, Nn, segments)
-    PL, NL = P, Nn  # the points the labels and cell votes see: the scan, and the hole walls it missed
-    holes = plane_holes(P, Nn, surfaces.planes, tol=tol, cylinders=surfaces.cylinders) if cfg.plane_holes else []
-    if holes:
-        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, holes, [
-            (h.axis, h.centre - 0.5 * h.depth * h.axis, h.radius, -0.5 * h.depth, 0.5 * h.depth) for h in holes])
-    joins = bore_joins(P, Nn, surfaces.cylinders, tol=tol, spacing=spacing) if cfg.join_bores else []
-    if joins:  # the unseen stretch's wall joins the labels; the joined bore is a cavity surface
-        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, [j.wall for j in joins],
-                                              [(j.axis, j.centre, j.radius, j.lo, j.hi) for j in joins])
+    surfaces, PL, NL, n_holes, n_joins = _surfaces_and_unseen_walls(P, Nn, segments, cfg, tol, spacing)
     frames = dominant_frames(surfaces, P, cfg.max_frames)
     free_c = [(prim, stats, _role_from_normals(prim, P[np.asarray(idx)], Nn[np.asarray(idx)]))
               for prim, stats, idx in free]
@@ -140,13 +137,7 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
     timings["samples"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
-    roles = np.array([c.role for c in cands], dtype=int)
-    surface_weight = float(np.sum(samples.weight[:samples.n_surface]))
-    penalty = cfg.size_penalty * surface_weight
-    res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam_width,
-                 max_steps=cfg.max_primitives, intersection=cfg.intersection, min_gain=cfg.min_gain * surface_weight,
-                 boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components,
-                 groups=np.array([0 if getattr(c.primitive, "name", "") == "body" else -1 for c in cands], int))
+    res, penalty = _search_candidates(cands, inside, samples, cfg)
     timings["search"] = time.perf_counter() - t2
 
     t3 = time.perf_counter()
@@ -160,11 +151,41 @@ def build_tree(points, normals, segments=(), *, free=(), noise_sigma: float = 0.
         "n_candidates": len(cands), "n_frames": len(frames), "n_components": res.components,
         "label_error": (label_err / total_w) if np.isfinite(label_err) else None,
         "cd_scan": cd / diag if diag > 0 else cd, "fallback": fallback,
-        "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)), "n_holes": len(holes),
-        "n_bore_joins": len(joins),
+        "n_prims": tree.n_primitives, "tol": tol, "eps": float(np.median(samples.eps)), "n_holes": n_holes,
+        "n_bore_joins": n_joins,
     }
     timings["total"] = time.perf_counter() - t0
     return BuildResult(tree=tree, mesh=mesh, metrics=metrics, timings=timings)
+
+
+def _surfaces_and_unseen_walls(P, Nn, segments, cfg: BuildConfig, tol: float, spacing: float):
+    """The segments' surfaces with the walls the scanner did not see (holes in plane faces, the unseen stretches
+    of bores, as the settings ask): (surfaces, the label points and normals, the scan's with those walls'
+    appended, number of holes, number of bore joins)."""
+    surfaces = surfaces_from_segments(P, Nn, segments)
+    PL, NL = P, Nn  # the points the labels and cell votes see: the scan, and the hole walls it missed
+    holes = plane_holes(P, Nn, surfaces.planes, tol=tol, cylinders=surfaces.cylinders) if cfg.plane_holes else []
+    if holes:
+        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, holes, [
+            (h.axis, h.centre - 0.5 * h.depth * h.axis, h.radius, -0.5 * h.depth, 0.5 * h.depth) for h in holes])
+    joins = bore_joins(P, Nn, surfaces.cylinders, tol=tol, spacing=spacing) if cfg.join_bores else []
+    if joins:  # the unseen stretch's wall joins the labels; the joined bore is a cavity surface
+        PL, NL, surfaces = _with_unseen_walls(PL, NL, surfaces, [j.wall for j in joins],
+                                              [(j.axis, j.centre, j.radius, j.lo, j.hi) for j in joins])
+    return surfaces, PL, NL, len(holes), len(joins)
+
+
+def _search_candidates(cands, inside, samples, cfg: BuildConfig):
+    """The tree search over the candidates' inside matrix (:func:`csgfit.assemble.search.search`): its result
+    and the cost of a primitive (``size_penalty`` times the surface samples' weight)."""
+    roles = np.array([c.role for c in cands], dtype=int)
+    surface_weight = float(np.sum(samples.weight[:samples.n_surface]))
+    penalty = cfg.size_penalty * surface_weight
+    res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam_width,
+                 max_steps=cfg.max_primitives, intersection=cfg.intersection, min_gain=cfg.min_gain * surface_weight,
+                 boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components,
+                 groups=np.array([0 if getattr(c.primitive, "name", "") == "body" else -1 for c in cands], int))
+    return res, penalty
 
 
 def _with_unseen_walls(PL, NL, surfaces, walls, cylinders):
@@ -407,7 +428,9 @@ def _checked_tree(steps, cands, P, inside, samples, penalty, cfg, seed):
             try:
                 tree = tree_from_steps(steps, cands, P, diag, grow=grow, only=involved)
                 mesh = mesh_of(tree, n_theta=cfg.mesh_resolution[0], n_phi=cfg.mesh_resolution[1])
-            except Exception:  # an evaluation failure means: try the next growth, finally fall back
+            except EVALUATION_ERRORS as exc:  # try the next growth, finally fall back: the fit says why
+                fit_warning(f"evaluating the assembled tree failed ({error_cause(exc)}) with its primitives grown "
+                            f"by {grow:g}; evaluated again grown further, else the convex hull stands in")
                 involved = None
                 continue
             if is_solid(mesh):
@@ -435,7 +458,9 @@ def _quick_cd(steps, cands, P, cache, seed, resolution=(64, 32)):
         m = solid.to_mesh()
         V = np.asarray(m.vert_properties, dtype=np.float64)[:, :3]
         F = np.asarray(m.tri_verts, dtype=np.int64).reshape(-1, 3)
-    except Exception:
+    except EVALUATION_ERRORS as exc:  # the trial that needs this sequence is not taken: the fit says why
+        fit_warning(f"a low-resolution evaluation of a pruned tree failed ({error_cause(exc)}); that pruning was "
+                    f"not tried")
         return float("inf")
     return chamfer_to_scan((V, F), P, 10000, seed) if len(F) else float("inf")
 

@@ -1,4 +1,4 @@
-"""Candidate solids for the CSG search, generated from the detected surfaces (CSG_NOTES lesson 1).
+"""Candidate solids for the CSG search, generated from the detected surfaces.
 
 The search can only pick what is proposed here, so the generator is generous and deduplicates:
 
@@ -178,7 +178,7 @@ def _footprints(qlo, qhi, axes, offs, bb_lo, bb_hi, tol):
 # ------------------------------------------------------------------------------------------------
 def _cylinder_candidates(P, cyl, planes, frames, tol, margin):
     axis = cyl.axis
-    for F in frames:  # snap the axis to a frame axis (CSG_NOTES lesson 3)
+    for F in frames:  # snap the axis to a frame axis: CAD axes follow the part's dominant directions
         c = F.T @ axis
         k = int(np.argmax(np.abs(c)))
         if abs(c[k]) > ALIGN_COS:

@@ -31,7 +31,7 @@ WORSE_THAN_HULL_FLOOR = 0.01
 #: above only), the symmetric distance counts every correctly closed unseen side as material "where nothing was
 #: scanned", and the hull's flat cap just under the lowest points is always nearer to the scan: a correct rounded
 #: block from 4 views above measured 1.07 x its hull (0.0106 vs 0.0099, both above the floor) and was replaced by the
-#: hull; correct trees of convex parts measured up to 1.21 x (benchmarks/scans.py, 08c3997). Wild trees measured
+#: hull; correct trees of convex parts measured up to 1.21 x (benchmarks/scans.py). Wild trees measured
 #: 7-45 x (a cone's 15-primitive tree 0.0154 vs 0.0021; the cylinder of several diagonals, 0.90 vs 0.02).
 WORSE_THAN_HULL_RATIO = 1.25
 #: The fitted solid may reach this far (fraction of the diagonal) past the scan's bounding box. Generous on
@@ -52,7 +52,8 @@ GOOD_SCAN_DISTANCE = 0.005
 #: exposed fitted surface that faces a direction the scan saw (its outward normal ray leaves the solid: not a bore's
 #: or a pocket's wall, which the scanner may not have seen for occlusion); :func:`check_fit` raises it to twice the
 #: point spacing (the sampling floor). Above it the tree claims material where the scan looked and saw none.
-#: Measured: see benchmarks/RESULTS.md, "Material where the scan saw none".
+#: Without it, fits seen from above that carried walls far below the scanned edge, or filled a bore, explained
+#: every scan point and were called good.
 GOOD_EXTRA = 0.012
 #: The distance (fraction of the diagonal, the coverage tolerance) past which a piece of that exposed seen-facing
 #: surface counts as unsupported by the scan (:attr:`FitCheck.unsupported`, reported, not part of the verdict).

@@ -267,97 +267,167 @@ def _unseen_in_material(centre, axis, radius, s0, s1, P, Nn, tree, tol) -> bool:
 
 # ----------------------------------------------------------------------------------------------- helpers
 def _gaps(P, N, idx, normal, offset, tree, tol, plane_index):
-    q = P[idx]
+    """The holes of one plane face (see the module docstring): the round gaps in its points ``idx`` (at height
+    ``offset`` along its outward ``normal``) with nothing standing on the face over them, each with how far it
+    reaches into the part; [] when the face's points give no grid (no spacing, or a face far larger than its
+    spacing suggests).
+
+    P, N : (M, 3) all points and normals; tree : their KD-tree; tol : the plane's inlier distance.
+    """
+    grid = _face_grid(P[idx], normal)
+    if grid is None:
+        return []
+    heights = P @ normal
+    span = (float(heights.min()), float(heights.max()))
+    out = []
+    for c in range(1, grid.n + 1):
+        if c in grid.border or grid.sizes[c] < np.pi * MIN_RADIUS_CELLS ** 2:
+            continue
+        circle = _gap_circle(grid, c)
+        if circle is None:
+            continue
+        cx, cy, radius = circle
+        centre = cx * grid.ex + cy * grid.ey + offset * normal
+        reach = _hole_reach(P, N, tree, centre, normal, radius, offset, span, grid.h, tol)
+        if reach is None:
+            continue
+        depth, bottom = reach
+        out.append(PlaneHole(plane_index, normal.copy(), centre, float(radius), float(depth), bool(depth < bottom),
+                             grid.s))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _FaceGrid:
+    """A face's points in its plane (``uv`` along ``ex``, ``ey``; spacing ``s``) on an occupancy grid of cell
+    ``h`` from ``lo``: the empty cells' components ``lab`` (1..n), their ``sizes`` and those touching the border."""
+
+    uv: np.ndarray
+    uv_tree: cKDTree
+    ex: np.ndarray
+    ey: np.ndarray
+    s: float
+    h: float
+    lo: np.ndarray
+    lab: np.ndarray
+    n: int
+    border: np.ndarray
+    sizes: np.ndarray
+
+
+def _face_grid(q, normal) -> _FaceGrid | None:
+    """The :class:`_FaceGrid` of a face's points ``q`` (M, 3); None when it has no spacing, is too large a grid
+    for its spacing (not a sampled face) or has no empty cell."""
     ex, ey = orthonormal_basis(normal)
     uv = np.c_[q @ ex, q @ ey]
-    d2, _ = cKDTree(uv).query(uv, k=2)
+    uv_tree = cKDTree(uv)
+    d2, _ = uv_tree.query(uv, k=2)
     s = float(np.median(d2[:, 1]))
     if s <= 0:
-        return []
+        return None
     h = CELL_SPACINGS * s
     lo = uv.min(0) - h
     cell = np.floor((uv - lo) / h).astype(np.int64)
     dims = cell.max(0) + 2
     if dims[0] * dims[1] > 4_000_000:  # a face far larger than its spacing suggests: not a sampled face
-        return []
+        return None
     occ = np.zeros(dims, bool)
     occ[cell[:, 0], cell[:, 1]] = True
     lab, n = ndimage.label(~occ)
     if n == 0:
-        return []
+        return None
     border = np.unique(np.r_[lab[0], lab[-1], lab[:, 0], lab[:, -1]])
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
-    uv_tree = cKDTree(uv)
-    heights = P @ normal
-    lo_all, hi_all = float(heights.min()), float(heights.max())
-    out = []
-    for c in range(1, n + 1):
-        if c in border or sizes[c] < np.pi * MIN_RADIUS_CELLS ** 2:
-            continue
-        cells = np.argwhere(lab == c)
-        r_eq = h * np.sqrt(sizes[c] / np.pi)
-        # the rim: face points next to the gap (within two cells of one of its cells)
-        near = uv_tree.query_ball_point(lo + (cells + 0.5) * h, r=2.0 * h)
-        rim = np.unique(np.concatenate([np.asarray(v, dtype=np.int64) for v in near])) if len(near) else []
-        if len(rim) < 12:
-            continue
-        fit = circle_fit(uv[rim, 0], uv[rim, 1])
-        if fit is None:
-            continue
-        cx, cy, _ = fit
-        for _ in range(3):  # the edge: the nearest rim point in each direction; the centre: a circle through them
-            rel = uv[rim] - (cx, cy)
-            dist = np.hypot(rel[:, 0], rel[:, 1])
-            ang = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * RIM_DIRECTIONS).astype(int)
-            ang = np.minimum(ang, RIM_DIRECTIONS - 1)
-            order = np.lexsort((dist, ang))
-            first = order[np.r_[True, ang[order][1:] != ang[order][:-1]]]
-            edge = circle_fit(uv[rim[first], 0], uv[rim[first], 1]) if len(first) >= 8 else None
-            if edge is None:
-                break
-            # directions whose nearest point stands back from the edge (a sparse spot) do not move the centre
-            keep = first[np.hypot(*(uv[rim[first]] - edge[:2]).T) <= edge[2] + 0.5 * s]
-            edge = circle_fit(uv[rim[keep], 0], uv[rim[keep], 1]) if len(keep) >= 8 else edge
-            cx, cy, _ = edge
-        inner = np.full(RIM_DIRECTIONS, np.inf)
-        np.minimum.at(inner, ang, dist)
-        if np.isinf(inner).sum() > RIM_DIRECTIONS // 8:  # the rim does not go round
-            continue
-        inner = inner[np.isfinite(inner)]
-        r_rim = float(np.median(inner))
-        spread = float(np.sqrt(np.mean((inner - r_rim) ** 2)))
-        if spread > max(0.6 * h, 0.06 * r_rim) or not 0.5 < (r_eq / max(r_rim, 1e-12)) ** 2 < 1.5:
-            continue
-        radius = r_rim - 0.5 * s
-        if radius < MIN_RADIUS_CELLS * h * 0.5:
-            continue
-        centre = cx * ex + cy * ey + offset * normal
-        # nothing may stand on the face over the gap; the first points in the column below it are the hole's
-        # bottom, the first layer of the far face around it (normals opposite) where the material ends
-        extent = offset - lo_all
-        mid = 0.5 * (lo_all + hi_all)
-        col = np.asarray(tree.query_ball_point(centre + (mid - offset) * normal,
-                                               r=0.5 * (hi_all - lo_all) + 3 * radius + 4 * h), dtype=np.int64)
-        rel = P[col] - centre
-        t = rel @ normal
-        out_dir = rel - np.outer(t, normal)
-        radial = np.linalg.norm(out_dir, axis=1)
-        inside = radial < 0.8 * radius
-        if (inside & (t > tol)).sum() > MAX_POINTS_ABOVE:
-            continue
-        # a shaft through a collar leaves the same gap in the collar's face: its wall faces away from the axis
-        band = (radial > 0.8 * radius) & (radial < 1.2 * radius + h) & (np.abs(t) > tol)
-        facing = np.einsum("ij,ij->i", N[col][band], out_dir[band]) / np.maximum(radial[band], 1e-12)
-        if (facing > 0.5).sum() > max(MAX_POINTS_ABOVE, (facing < -0.5).sum()):
-            continue
-        bottom = _third_nearest(-t[inside & (t < -tol)])
-        far_face = (radial > 1.1 * radius) & (radial < radius + 4 * h) & (t < -tol) & \
-            (N[col] @ normal < -0.9)
-        depth = min(bottom, _third_nearest(-t[far_face]), extent)
-        if depth <= 2 * tol:
-            continue
-        out.append(PlaneHole(plane_index, normal.copy(), centre, float(radius), float(depth), bool(depth < bottom), s))
-    return out
+    return _FaceGrid(uv, uv_tree, ex, ey, s, h, lo, lab, n, border, sizes)
+
+
+def _gap_circle(grid: _FaceGrid, c: int):
+    """(cx, cy, radius) in the plane of empty component ``c`` when it is round (see the module docstring),
+    else None."""
+    uv, h, s = grid.uv, grid.h, grid.s
+    cells = np.argwhere(grid.lab == c)
+    r_eq = h * np.sqrt(grid.sizes[c] / np.pi)
+    # the rim: face points next to the gap (within two cells of one of its cells)
+    near = grid.uv_tree.query_ball_point(grid.lo + (cells + 0.5) * h, r=2.0 * h)
+    rim = np.unique(np.concatenate([np.asarray(v, dtype=np.int64) for v in near])) if len(near) else []
+    if len(rim) < 12:
+        return None
+    centred = _rim_centre(uv[rim], s)
+    if centred is None:
+        return None
+    cx, cy, ang, dist = centred
+    inner = np.full(RIM_DIRECTIONS, np.inf)
+    np.minimum.at(inner, ang, dist)
+    if np.isinf(inner).sum() > RIM_DIRECTIONS // 8:  # the rim does not go round
+        return None
+    inner = inner[np.isfinite(inner)]
+    r_rim = float(np.median(inner))
+    spread = float(np.sqrt(np.mean((inner - r_rim) ** 2)))
+    if spread > max(0.6 * h, 0.06 * r_rim) or not 0.5 < (r_eq / max(r_rim, 1e-12)) ** 2 < 1.5:
+        return None
+    radius = r_rim - 0.5 * s
+    if radius < MIN_RADIUS_CELLS * h * 0.5:
+        return None
+    return cx, cy, radius
+
+
+def _rim_centre(rim_uv, s: float):
+    """The centre of a gap from its rim points (K, 2): a circle fit, moved three times to the circle through the
+    nearest rim point in each of :data:`RIM_DIRECTIONS` directions. Returns (cx, cy, each rim point's direction
+    index, its distance from the centre) or None when the rim gives no circle."""
+    fit = circle_fit(rim_uv[:, 0], rim_uv[:, 1])
+    if fit is None:
+        return None
+    cx, cy, _ = fit
+    for _ in range(3):  # the edge: the nearest rim point in each direction; the centre: a circle through them
+        rel = rim_uv - (cx, cy)
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        ang = np.floor((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * RIM_DIRECTIONS).astype(int)
+        ang = np.minimum(ang, RIM_DIRECTIONS - 1)
+        order = np.lexsort((dist, ang))
+        first = order[np.r_[True, ang[order][1:] != ang[order][:-1]]]
+        edge = circle_fit(rim_uv[first, 0], rim_uv[first, 1]) if len(first) >= 8 else None
+        if edge is None:
+            break
+        # directions whose nearest point stands back from the edge (a sparse spot) do not move the centre
+        keep = first[np.hypot(*(rim_uv[first] - edge[:2]).T) <= edge[2] + 0.5 * s]
+        edge = circle_fit(rim_uv[keep, 0], rim_uv[keep, 1]) if len(keep) >= 8 else edge
+        cx, cy, _ = edge
+    return cx, cy, ang, dist
+
+
+def _hole_reach(P, N, tree, centre, normal, radius: float, offset: float, span, h: float, tol: float):
+    """(depth, bottom) of a gap at ``centre`` as a hole into the part, or None when it is no hole: points stand
+    on the face over it, or a wall facing away from its axis surrounds it (a shaft through a collar leaves the
+    same gap), or it reaches no deeper than ``2 tol``. ``bottom``: the first points in the column below the face
+    (inf: none, a through hole); ``depth``: the nearest of that, the far face around it and the part's far side.
+    ``span``: (lowest, highest) height of all points along ``normal``."""
+    lo_all, hi_all = span
+    # nothing may stand on the face over the gap; the first points in the column below it are the hole's
+    # bottom, the first layer of the far face around it (normals opposite) where the material ends
+    extent = offset - lo_all
+    mid = 0.5 * (lo_all + hi_all)
+    col = np.asarray(tree.query_ball_point(centre + (mid - offset) * normal,
+                                           r=0.5 * (hi_all - lo_all) + 3 * radius + 4 * h), dtype=np.int64)
+    rel = P[col] - centre
+    t = rel @ normal
+    out_dir = rel - np.outer(t, normal)
+    radial = np.linalg.norm(out_dir, axis=1)
+    inside = radial < 0.8 * radius
+    if (inside & (t > tol)).sum() > MAX_POINTS_ABOVE:
+        return None
+    # a shaft through a collar leaves the same gap in the collar's face: its wall faces away from the axis
+    band = (radial > 0.8 * radius) & (radial < 1.2 * radius + h) & (np.abs(t) > tol)
+    facing = np.einsum("ij,ij->i", N[col][band], out_dir[band]) / np.maximum(radial[band], 1e-12)
+    if (facing > 0.5).sum() > max(MAX_POINTS_ABOVE, (facing < -0.5).sum()):
+        return None
+    bottom = _third_nearest(-t[inside & (t < -tol)])
+    far_face = (radial > 1.1 * radius) & (radial < radius + 4 * h) & (t < -tol) & \
+        (N[col] @ normal < -0.9)
+    depth = min(bottom, _third_nearest(-t[far_face]), extent)
+    if depth <= 2 * tol:
+        return None
+    return depth, bottom
 
 
 def _third_nearest(depths: np.ndarray) -> float:

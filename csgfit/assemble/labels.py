@@ -1,4 +1,4 @@
-"""Labelled inside/outside samples from an oriented scan (CSG_NOTES lesson 4).
+"""Labelled inside/outside samples from an oriented scan: a cheap objective that tracks IoU.
 
 For each scan point p with outward normal n, ``p + eps n`` is outside and ``p - eps n`` inside. ``eps``
 adapts: at least 3x the estimated noise sigma, at most 0.45x the local gap in front of the point (for the

@@ -106,7 +106,7 @@ def pack_columns(inside: np.ndarray, last: np.ndarray) -> np.ndarray:
     """Every column of ``inside`` with ``last`` below it as bytes (8 rows a byte, big-endian bits, zero padded):
     ``np.packbits(np.vstack([inside, last[None]]), axis=0).T``, without the stacked copy and without packing
     along a strided axis: a column-major ``inside`` (what ``a[:, mask]`` returns) is packed along its
-    contiguous columns, a row-major one by shifts and ors of whole rows (5-20 x faster on (1500, 44000)).
+    contiguous columns, a row-major one by shifts and ors of whole rows (no strided pass over the matrix).
 
     Shapes: inside (K, S) bool, last (S,) bool -> (S, ceil((K + 1) / 8)) uint8, C-contiguous
     """

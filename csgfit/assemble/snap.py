@@ -166,8 +166,8 @@ def snap_build(build, points, *, noise_sigma: float, spacing: float, config: Sna
         res = res.undo(_coincident(res.tree, mesh), "not a solid")
         mesh, cd = evaluate(res)
     if (cd is None or cd > limit) and len(res.snapped) > MAX_UNDO_TRIALS:
-        # each trial is a whole evaluation of the tree (seconds for a large one: 32 s for the trials of the
-        # scanned cow, spot): a large tree whose snaps fail the check goes back to the unsnapped build at once
+        # each trial is a whole evaluation of the tree (slow for a large one): a large tree whose snaps fail the
+        # check goes back to the unsnapped build at once
         res = res.undo(list(res.snapped), "cd")
         mesh, cd = evaluate(res)
     if cd is None or cd > limit:

@@ -11,12 +11,12 @@ a loader that merges vertices by position, such a mesh stops being watertight. :
 (on by default) therefore welds the vertices that a float32 file would merge anyway (and those
 closer than 1e-7 of the diagonal), keeping the weld only if manifold3d still accepts the mesh.
 It does not simplify by default: manifold3d's simplification leaves long sliver triangles on flat
-faces, on which open3d's float32 point-to-mesh distance (METRICS.md ``cd``) errs by up to 5e-4 of
+faces, on which open3d's float32 point-to-mesh distance (the metric ``cd``) errs by up to 5e-4 of
 the diagonal (1.4e-5 on average on a pipe tee, measured); the welded grid mesh errs by < 1e-5.
 Exact boxes and cylinders are meshed with a few large triangles (:meth:`Primitive.solid_mesh`), whose
 booleans leave the same slivers (a flange's caps: 2.9e-4 of the diagonal); cleaning therefore also
 splits every edge longer than :data:`_MAX_EDGE_FRACTION` of the diagonal (manifold3d
-``refine_to_length``; a flange: 3.6k -> 66k triangles in 0.12 s, the error 8e-6 of the diagonal).
+``refine_to_length``; a flange: 3.6k -> 66k triangles, the error 8e-6 of the diagonal).
 """
 from __future__ import annotations
 
@@ -101,7 +101,7 @@ def manifold_to_trimesh(solid):
     out = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
     if len(faces) and solid.volume() > 0:
         # manifold3d's output is a closed, consistently wound 2-manifold; when merging coincident vertices (as
-        # readers do) merges none, it is what is_solid accepts: tell is_solid so (9 ms instead of 56 ms)
+        # readers do) merges none, it is what is_solid accepts: tell is_solid so (it need not test it again)
         merged = out.copy()
         merged.merge_vertices()
         if len(merged.vertices) == len(out.vertices):

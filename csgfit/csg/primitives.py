@@ -8,7 +8,7 @@ ratio) and their unit shapes live in :mod:`csgfit.csg.revolved`.
 
 Boxes, cylinders, spheres and rounded boxes are supershapes with fixed symmetry numbers and
 exponents (:data:`KIND_PARAMS`). Box-like shapes use the bounded exponent
-:data:`BOX_EXPONENT` = 100 (0.02 % inside-test disagreement with the exact cube, CSG_NOTES lesson 5)
+:data:`BOX_EXPONENT` = 100 (0.02 % inside-test disagreement with the exact cube)
 and are meshed on corner-aligned grids (``n_theta % 8 == 0``, ``n_phi % 4 == 0``), so that box
 corners and cylinder rims lie on mesh vertices.
 """
@@ -36,7 +36,8 @@ __all__ = ["Primitive", "KINDS", "KIND_PARAMS", "BOX_EXPONENT", "EXACT_EXPONENT"
 
 #: Primitive labels; "supershape" is any free shape; "cone" and "torus" are not supershapes.
 KINDS: tuple[str, ...] = ("box", "cylinder", "sphere", "rounded_box", "supershape", "cone", "torus")
-#: Exponent of box faces and cylinder caps: large enough to be flat, bounded (CSG_NOTES lesson 5).
+#: Exponent of box faces and cylinder caps: large enough to be flat (0.02 % inside-test disagreement with the
+#: exact cube), bounded (a free exponent runs off on clean data or absorbs noise as rounding).
 BOX_EXPONENT = 100.0
 #: Smallest flat-face exponent of a box or cylinder that is the exact solid (:func:`exact_kind`): written so to CAD
 #: files and meshed so for evaluation.
@@ -333,8 +334,8 @@ class Primitive:
         """The world mesh that evaluation (:meth:`to_manifold`) and :meth:`aabb` use: :meth:`to_mesh`, except for
         exact boxes and cylinders (:func:`exact_kind`), which are the exact solid the CAD files hold: 12
         triangles for a box instead of the supershape grid's ~16,000, a prism of ``n_theta`` sides for a cylinder
-        (its ``n_phi`` rows are all flat). Booleans of a tree of boxes run ~100x faster (2.7 s -> 0.02 s for 15
-        boxes at 128 x 64).
+        (its ``n_phi`` rows are all flat). Booleans of a tree of boxes then work on a few triangles a box instead of
+        thousands.
 
         Shapes: -> vertices (V, 3) float64, faces (F, 3) int64.
         """

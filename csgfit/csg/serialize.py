@@ -5,7 +5,7 @@ leaf: ``dims`` (named dimensions in scan units, :meth:`~csgfit.csg.primitives.Pr
 ``description`` (:func:`csgfit.report.describe.describe`); a version-1 document is a valid version-2 document apart
 from its version number.
 
-Layout (ARCHITECTURE.md; schema in ``csgfit/schemas/tree.schema.json``)::
+Layout (schema in ``csgfit/schemas/tree.schema.json``)::
 
     {"format": "csgfit.tree", "version": 2,
      "input": {"file", "n_points", "bbox"}, "tree": <node>, "metrics": {...},
@@ -92,7 +92,8 @@ def tree_document(tree: "CSGTree | TreeDocument", *, input: Any = None, metrics:
         A document supplies every other field (keyword arguments are then ignored).
     input : InputSummary, Mapping {file, n_points, bbox} or None
     metrics : Mapping, optional
-        Global metrics by METRICS.md name; non-finite numbers are written as null.
+        Global metrics by name (``cd``, ``coverage``, ``n_prims``, ...: :func:`csgfit.fit_primitives`);
+        non-finite numbers are written as null.
     pipeline : Mapping {name, config}, an object with ``name`` and ``to_dict()`` (a
         ``pipelines.PipelineConfig``), or None (name "none", empty config)
     seed : int, optional
@@ -223,7 +224,7 @@ def _validator():
     import jsonschema
 
     # the shipped schema's own validity against the draft's meta-schema is a test (tests/csgfit/test_csg_tree.py),
-    # not a cost of every process that writes a tree (0.05 s)
+    # not a cost of every process that writes a tree
     return jsonschema.Draft202012Validator(load_schema())
 
 

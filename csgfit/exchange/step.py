@@ -18,8 +18,8 @@ B-spline surface interpolating the supershape on its (θ, φ) grid, periodic in 
 poles (faceted should OpenCASCADE find that surface invalid), or ``freeform="faceted"``: the
 primitive's triangle mesh as a solid of planar faces. On the rounded box (n = 8) at 128 x 64 the
 B-spline solid's volume is within 1.5e-6 of the supershape's exact volume, the faceted one (the mesh)
-1.6e-3 short; with a hole through it the B-spline STEP file is 1 MB and took 1.2 s, the faceted one
-23 MB and 26 s (measured).
+1.6e-3 short; with a hole through it the B-spline STEP file is 1 MB, the faceted one 23 MB and many times
+slower to build.
 
 The tree's booleans are ``BRepAlgoAPI_Fuse`` / ``Cut`` / ``Common``; faces split by them are merged
 again (``ShapeUpgrade_UnifySameDomain``); an invalid result is mended with ``ShapeFix_Shape``, and a result that
@@ -584,8 +584,8 @@ def _faceted_solid(verts: np.ndarray, faces: np.ndarray):
     for face in _sub_shapes(maker.Shape(), "FACE"):
         builder.Add(shell, face)
     shell.Closed(True)
-    # the mesh is closed and wound outward, so the solid needs no orientation fix (ShapeFix_Solid takes
-    # seconds on 16k faces); tree_solid checks the final solid
+    # the mesh is closed and wound outward, so the solid needs no orientation fix (ShapeFix_Solid is slow on
+    # meshes of many faces); tree_solid checks the final solid
     return BRepBuilderAPI_MakeSolid(shell).Solid()
 
 

@@ -95,13 +95,16 @@ def check_cloud(
         raise InvalidCloudError(f"all {n} points of {name} are identical ({_vec(lo)}); expected a 3D shape")
     _check_precision(pts, lo, hi, name)
     _check_not_flat(pts, name)
-    if normals is None:
-        return pts, None
+    return pts, None if normals is None else _checked_normals(normals, n, name)
+
+
+def _checked_normals(normals: Any, n: int, name: str) -> np.ndarray:
+    """The normals of a cloud of ``n`` points as float64 (N, 3): one per point, finite."""
     nrm = check_points_shape(normals, name=f"normals of {name}")
     if nrm.shape[0] != n:
         raise InvalidCloudError(f"{name} has {n} points but {nrm.shape[0]} normals; expected one normal per point")
     _check_finite(nrm, name, "normals")
-    return pts, nrm
+    return nrm
 
 
 def check_points_shape(array: Any, *, name: str = "points") -> np.ndarray:

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from .clusters import ClusterFit, FitConfig, clusters_to_fit, fit_clusters
 from .normalize import Normalized, denormalize, normalize_cluster, pca_frame, resample
-from .supershape_fit import (BOX_SHAPE, CYLINDER_SHAPE, SPHERE_SHAPE, FitResult, Start, fit_primitive, fit_starts,
-                             load_regressor, radial_residual, refine, to_primitive)
+from .supershape_fit import (BOX_SHAPE, CYLINDER_SHAPE, REGRESSOR_ERRORS, SPHERE_SHAPE, FitResult, FitSettings, Start,
+                             fit_primitive, fit_starts, load_regressor, radial_residual, refine, to_primitive)
 
-__all__ = ["ClusterFit", "FitConfig", "clusters_to_fit", "fit_clusters", "BOX_SHAPE", "CYLINDER_SHAPE", "SPHERE_SHAPE", "FitResult", "Start", "fit_primitive", "fit_starts",
-           "load_regressor", "radial_residual", "refine", "to_primitive", "Normalized", "denormalize",
-           "normalize_cluster", "pca_frame", "resample"]
+__all__ = ["ClusterFit", "FitConfig", "clusters_to_fit", "fit_clusters", "BOX_SHAPE", "CYLINDER_SHAPE", "SPHERE_SHAPE",
+           "FitResult", "FitSettings", "Start", "fit_primitive", "fit_starts", "load_regressor", "radial_residual",
+           "refine", "to_primitive", "Normalized", "denormalize", "normalize_cluster", "pca_frame", "resample",
+           "REGRESSOR_ERRORS"]

@@ -20,8 +20,10 @@ import numpy as np
 from regpn.params import TEMPLATES
 
 from ..geometry import frame_from_two
+from ..notes import error_cause, fit_warning
 from .normalize import normalize_cluster, pca_frame
-from .supershape_fit import FitResult, Start, clip_prediction, fit_primitive, primitive_fit
+from .supershape_fit import (REGRESSOR_ERRORS, FitResult, FitSettings, Start, clip_prediction, fit_primitive,
+                             primitive_fit)
 
 __all__ = ["body_indices", "without_bosses", "orthogonal_planes_only", "flat_capped", "extrusion_frame", "section_centre", "radius_profile",
            "harmonic_phase", "symmetry_count", "dominant_harmonic", "fit_body", "is_template_like", "BODY_STARTS"]
@@ -282,11 +284,11 @@ def fit_body(points, normals, *, body_regressor=None, starts=BODY_STARTS, seed: 
         extra += _symmetry_starts(m, phase, R, centre, norm.scale, radius, pred)
     # the clusters' regressor is not asked: it sees a canonical supershape (its M need not be 4, a prism's)
     kinds = ["rounded_box"] if "rounded_box" in starts or not extra else []
-    res = fit_primitive(p, n, kinds=kinds, regressor=None, seed=seed, noise=noise,
-                        max_points=max_points, max_nfev=max_nfev, exponent_max=exponent_max,
-                        regressor_points=regressor_points, frame=R, extra_starts=extra, name="body",
-                        fit_index=_balanced(p, n, R, max_points, seed), polish=2, polish_nfev=3 * max_nfev,
-                        screen_nfev=max_nfev // 3, screen_keep=_SCREEN_KEEP)
+    settings = FitSettings(kinds=tuple(kinds), max_points=max_points, max_nfev=max_nfev, exponent_max=exponent_max,
+                           regressor_points=regressor_points, polish=2, polish_nfev=3 * max_nfev,
+                           screen_nfev=max_nfev // 3, screen_keep=_SCREEN_KEEP)
+    res = fit_primitive(p, n, settings, regressor=None, seed=seed, noise=noise, frame=R, extra_starts=extra,
+                        name="body", fit_index=_balanced(p, n, R, max_points, seed))
     info["start"], info["m"] = res.source, int(round(float(res.primitive.shape[0])))
     # who proposed the winning m: the regressor and / or the harmonic; [] for a template's m = 4
     info["m_from"] = proposed.get(info["m"], []) if res.source.startswith(("symmetry-", "regressor-")) else []
@@ -347,10 +349,12 @@ def _body_prediction(local, model, seed: int, n_points: int):
     """(parameters (10,), top m (k,), probabilities (k,)) of the body regressor, or (None, ...) when it fails."""
     from .normalize import resample
 
+    cloud = resample(local, n_points, seed)[None].astype(np.float32)
     try:
-        cloud = resample(local, n_points, seed)[None].astype(np.float32)
         pred, ms, probs = model.predict_symmetry(cloud, k=3, seed=seed)
-    except Exception:  # a regressor that fails must not break fitting: the other starts still run
+    except REGRESSOR_ERRORS as exc:  # the symmetry and template starts still run: the fit says what it lacks
+        fit_warning(f"the body regressor failed ({error_cause(exc)}); the body was fitted from the symmetry and "
+                    f"template starts")
         return None, [], []
     pred = clip_prediction(np.array(pred[0], float))
     pred[4] = 4

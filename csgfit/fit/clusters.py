@@ -15,7 +15,7 @@ import numpy as np
 from pipelines.schema import defaults
 
 from .body import body_indices, fit_body, flat_capped, is_template_like, orthogonal_planes_only, without_bosses
-from .supershape_fit import FitResult, fit_primitive, load_regressor
+from .supershape_fit import FitResult, FitSettings, fit_primitive, load_regressor
 
 __all__ = ["FitConfig", "ClusterFit", "fit_clusters", "clusters_to_fit"]
 
@@ -76,14 +76,12 @@ def fit_clusters(points, normals, segments, *, noise_sigma: float, config: FitCo
     """
     use_regressor = config.weights is not None and "regressor" in config.multi_start
     regressor = load_regressor(str(config.weights)) if use_regressor else None
-    kinds = list(dict.fromkeys(str(s) for s in config.multi_start))
+    settings = FitSettings.of_stage(config)
     P, Nn = np.asarray(points), np.asarray(normals)
     fits = []
     for i in clusters_to_fit(segments, len(P), config):
         idx = np.asarray(segments[i].indices)
-        res = fit_primitive(P[idx], Nn[idx], kinds=kinds, regressor=regressor, seed=seed, noise=noise_sigma,
-                            max_points=config.fit_points, max_nfev=config.refine_steps,
-                            exponent_max=config.exponent_max, regressor_points=config.n_points)
+        res = fit_primitive(P[idx], Nn[idx], settings, regressor=regressor, seed=seed, noise=noise_sigma)
         fits.append(ClusterFit(i, res, idx))
     if len(segments) >= config.body_min_segments:
         body_regressor = load_regressor(str(config.body_weights)) if use_regressor and config.body_weights \

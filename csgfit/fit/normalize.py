@@ -157,7 +157,7 @@ def farthest_point_indices(points: np.ndarray, n: int, start: int = 0) -> np.nda
 
     Shapes: points (N, 3) -> (n,) int64
     """
-    from regpn.runtime import farthest_point_sample  # the same loop, batched (one cloud here)
+    from regpn.index_ops import farthest_point_sample  # the same loop, batched (one cloud here)
 
     p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(1, -1, 3))
     return farthest_point_sample(p, int(n), start=int(start))[0]

@@ -10,17 +10,22 @@ the lowest robust residual wins. Everything is deterministic.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pipelines.schema import defaults
 from regpn import supershape as ss
 from regpn.params import TEMPLATES
 
 from ..geometry import axis_from_normals, circle_fit
+from ..notes import error_cause, fit_warning
 from .normalize import normalize_cluster, resample
 
-__all__ = ["FitResult", "Start", "fit_primitive", "fit_starts", "refine", "radial_residual"]
+__all__ = ["FitResult", "FitSettings", "Start", "fit_primitive", "fit_starts", "refine", "radial_residual",
+           "REGRESSOR_ERRORS"]
+
+_SCHEMA = defaults("fit", "regpn_refine")
 
 _LOG_N = (np.log(0.5), np.log(100.0))  # bounds of the free exponents (upper one: ``exponent_max``)
 #: Shape vectors used for fitting (and for the final primitive unless its constructor sets its own).
@@ -53,40 +58,78 @@ class FitResult:
     evaluations: int
 
 
-def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="auto", seed: int = 0,
-                  noise: float | None = None, max_points: int = 1024, max_nfev: int | None = None,
-                  exponent_max: float = 100.0, regressor_points: int = 512, name: str = "",
-                  frame=None, extra_starts=(), fit_index=None, polish: int = 0,
-                  polish_nfev: int | None = None, screen_nfev: int = 0, screen_keep: int = 0) -> FitResult:
-    """Fit the best single primitive to a cluster.
+@dataclass(frozen=True)
+class FitSettings:
+    """How :func:`fit_primitive` fits a cluster (what it fits, the points, hint, frame and regressor, are the
+    function's arguments). :meth:`of_stage` gives the settings the fit stage uses. Of the fields that are pipeline
+    ``fit`` keys, ``exponent_max`` and ``regressor_points`` (``n_points``) default to the schema's values (stage
+    ``regpn_refine``); ``kinds`` and ``max_nfev`` (``multi_start``, ``refine_steps``) default to None for a direct
+    call, which then gets the hint's starts and a budget per kind.
 
-    Parameters
-    ----------
-    points : (N, 3) cluster points (world units). normals : (N, 3), optional.
-    hint : None, a kind name ("plane"/"box", "cylinder", "sphere", "free") or a segmentation
-        ``Segment`` (its ``kind`` and ``params`` give the start and, for cylinders, the fixed axis).
-    kinds : iterable of starts: "box", "cylinder", "sphere", "rounded_box" (free supershape from the
-        rounded-box template), "regressor" (free supershape from the regressor's prediction; the
-        rounded-box template when no regressor is available), "supershape" (every template and the
-        regressor); default: the hint's kind only when a hint is given, else all.
-    regressor : "auto" (``regpn.load_default()`` when available), None (off), or an object with
-        ``predict(clouds (B, N, 3)) -> (B, 10)``.
-    noise : estimated noise sigma (robust-loss scale); default 0.2 % of the cluster diagonal.
+    kinds : starts: "box", "cylinder", "sphere", "rounded_box" (free supershape from the rounded-box template),
+        "regressor" (free supershape from the regressor's prediction; the rounded-box template when no regressor
+        is available), "supershape" (every template and the regressor); None: the hint's kind only when a hint is
+        given, else all.
     max_points : points used for the refinement (farthest point sampled); the stats use all.
-    max_nfev : refinement budget per start (default: per kind, 30 to 200 evaluations).
+    max_nfev : refinement budget per start (None: per kind, 30 to 200 evaluations).
     exponent_max : upper bound of the free exponents (lower bound 0.5).
     regressor_points : points fed to the regressor (farthest point resampled; the model was trained on 512).
-    frame : (3, 3), optional: the frame the regressor and the templates see the cluster in (default its PCA).
-    extra_starts : further :class:`Start` objects refined beside the others.
-    fit_index : (K,) indices of the points the refinement uses instead of ``max_points`` resampled ones.
     polish, polish_nfev : the ``polish`` best refined starts are refined ``polish_nfev`` more evaluations each
         (a many-start fit, such as a part's body, spends its budget on the promising ones).
     screen_nfev, screen_keep : with more than ``screen_keep`` starts, every start is first refined
         ``screen_nfev`` evaluations and only the ``screen_keep`` best, and the best start of each symmetry count
         m, go on to ``max_nfev`` in all (successive halving).
+    """
+
+    kinds: tuple[str, ...] | None = None
+    max_points: int = 1024
+    max_nfev: int | None = None
+    exponent_max: float = _SCHEMA["exponent_max"]
+    regressor_points: int = _SCHEMA["n_points"]
+    polish: int = 0
+    polish_nfev: int | None = None
+    screen_nfev: int = 0
+    screen_keep: int = 0
+
+    def __post_init__(self):
+        if self.kinds is not None:  # a list from a caller: the settings stay immutable
+            object.__setattr__(self, "kinds", tuple(self.kinds))
+
+    @classmethod
+    def of_stage(cls, config) -> "FitSettings":
+        """The settings of the fit stage's clusters from its :class:`csgfit.fit.FitConfig` (the starts of
+        ``multi_start`` once each, in order)."""
+        return cls(kinds=tuple(dict.fromkeys(str(s) for s in config.multi_start)), max_points=config.fit_points,
+                   max_nfev=config.refine_steps, exponent_max=config.exponent_max,
+                   regressor_points=config.n_points)
+
+
+def fit_primitive(points, normals=None, settings: FitSettings | None = None, *, hint=None, regressor="auto",
+                  seed: int = 0, noise: float | None = None, name: str = "", frame=None, extra_starts=(),
+                  fit_index=None, **overrides) -> FitResult:
+    """Fit the best single primitive to a cluster.
+
+    Parameters
+    ----------
+    points : (N, 3) cluster points (world units). normals : (N, 3), optional.
+    settings : :class:`FitSettings` (default: ``FitSettings()``); ``**overrides`` replace some of its fields,
+        e.g. ``fit_primitive(p, n, kinds=["box"], max_nfev=20)``.
+    hint : None, a kind name ("plane"/"box", "cylinder", "sphere", "free") or a segmentation
+        ``Segment`` (its ``kind`` and ``params`` give the start and, for cylinders, the fixed axis).
+    regressor : "auto" (the shipped default weights when available), None (off), or an object with
+        ``predict(clouds (B, N, 3)) -> (B, 10)``. A missing regressor or one failing on the cluster with one of
+        :data:`REGRESSOR_ERRORS` leaves the cluster to the other starts, with a
+        :class:`~csgfit.exceptions.FitWarning` (:func:`csgfit.notes.fit_warning`); any other error propagates.
+    noise : estimated noise sigma (robust-loss scale); default 0.2 % of the cluster diagonal.
+    frame : (3, 3), optional: the frame the regressor and the templates see the cluster in (default its PCA).
+    extra_starts : further :class:`Start` objects refined beside the others.
+    fit_index : (K,) indices of the points the refinement uses instead of ``max_points`` resampled ones.
 
     Shapes: points (N, 3), normals (N, 3) -> FitResult
     """
+    cfg = settings if settings is not None else FitSettings()
+    if overrides:
+        cfg = replace(cfg, **overrides)
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(p) < 4:
         raise ValueError(f"fit_primitive needs at least 4 points, got {len(p)}")
@@ -95,48 +138,76 @@ def fit_primitive(points, normals=None, *, hint=None, kinds=None, regressor="aut
     if fit_index is not None:
         fit_pts = p[np.asarray(fit_index)]
     else:
-        fit_pts = resample(p, max_points, seed) if len(p) > max_points else p
-    starts = fit_starts(p, normals, hint=hint, kinds=kinds, regressor=regressor, seed=seed,
-                        regressor_points=regressor_points, frame=frame) + list(extra_starts)
-    best, total, done = None, 0, []
+        fit_pts = resample(p, cfg.max_points, seed) if len(p) > cfg.max_points else p
+    starts = fit_starts(p, normals, hint=hint, kinds=cfg.kinds, regressor=regressor, seed=seed,
+                        regressor_points=cfg.regressor_points, frame=frame) + list(extra_starts)
     f_scale = max(sigma, 1e-4 * diag)
-    screen = bool(screen_nfev) and bool(max_nfev) and 0 < screen_keep < len(starts) and screen_nfev < max_nfev
-    for start in starts:
-        res = refine(fit_pts, start, f_scale=f_scale, max_nfev=screen_nfev if screen else max_nfev,
-                     exponent_max=exponent_max)
-        total += res[2]
-        done.append((res[0], res[1], start.source, res[2]))
-    if screen:  # the screened best go on, and the best of every symmetry count m; a start that stopped before
-        # its screening budget has converged. After a third of the budget a wrong m can lead by a hair (a
-        # 13-tooth gear's 14-tooth starts, 4 of them, all ahead of its 13-tooth ones): m is what the many
-        # starts are there to decide, so each m keeps its best start
-        ranked = sorted(range(len(done)), key=lambda i: (done[i][1], i))
-        go = set(ranked[:screen_keep])
-        best_of_m: dict = {}
-        for i in ranked:
-            best_of_m.setdefault(int(round(float(done[i][0].shape[0]))), i)
-        go |= set(best_of_m.values())
-        for i in sorted(go, key=ranked.index):
-            if done[i][3] < screen_nfev:
-                continue
-            res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=max_nfev - screen_nfev,
-                         exponent_max=exponent_max)
-            total += res[2]
-            if res[1] < done[i][1]:
-                done[i] = (res[0], res[1], done[i][2], done[i][3] + res[2])
+    done, total = _refine_starts(fit_pts, starts, cfg, f_scale)
+    best = None
     for fitted_start, cost, source, nfev in done:
         if best is None or cost < best[1] * (1 - 1e-9):
             best = (fitted_start, cost, nfev, source)
-    if polish > 0 and polish_nfev:
-        order = sorted(range(len(done)), key=lambda i: (done[i][1], i))[:polish]  # stable: ties by start order
-        for i in order:
-            res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=polish_nfev, exponent_max=exponent_max)
-            total += res[2]
-            if res[1] < best[1] * (1 - 1e-9):
-                best = (res[0], res[1], res[2], done[i][2])
+    if cfg.polish > 0 and cfg.polish_nfev:
+        best, more = _polish(fit_pts, done, best, cfg, f_scale)
+        total += more
     fitted: Start = best[0]
     return primitive_fit(p, Start(fitted.kind, fitted.shape, fitted.rotation, fitted.translation, fitted.scale,
                                   best[3]), noise=noise, name=name, evaluations=total)
+
+
+def _refine_starts(fit_pts, starts, cfg: FitSettings, f_scale: float):
+    """Every start refined (screened when ``cfg`` says so, see :class:`FitSettings`): a list of
+    (fitted Start, cost, source, evaluations) in start order, and the evaluations of all together."""
+    screen = bool(cfg.screen_nfev) and bool(cfg.max_nfev) and 0 < cfg.screen_keep < len(starts) and \
+        cfg.screen_nfev < cfg.max_nfev
+    done, total = [], 0
+    for start in starts:
+        res = refine(fit_pts, start, f_scale=f_scale, max_nfev=cfg.screen_nfev if screen else cfg.max_nfev,
+                     exponent_max=cfg.exponent_max)
+        total += res[2]
+        done.append((res[0], res[1], start.source, res[2]))
+    if screen:
+        total += _continue_screened(fit_pts, done, cfg, f_scale)
+    return done, total
+
+
+def _continue_screened(fit_pts, done: list, cfg: FitSettings, f_scale: float) -> int:
+    """The screened best starts go on to the whole budget (``done`` updated in place where they improve);
+    returns the evaluations spent.
+
+    The ``screen_keep`` best go on, and the best of every symmetry count m: after a third of the budget a wrong
+    m can lead by a hair (a 13-tooth gear's 14-tooth starts, 4 of them, all ahead of its 13-tooth ones), and m
+    is what the many starts are there to decide. A start that stopped before its screening budget has converged.
+    """
+    ranked = sorted(range(len(done)), key=lambda i: (done[i][1], i))
+    go = set(ranked[:cfg.screen_keep])
+    best_of_m: dict = {}
+    for i in ranked:
+        best_of_m.setdefault(int(round(float(done[i][0].shape[0]))), i)
+    go |= set(best_of_m.values())
+    total = 0
+    for i in sorted(go, key=ranked.index):
+        if done[i][3] < cfg.screen_nfev:
+            continue
+        res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=cfg.max_nfev - cfg.screen_nfev,
+                     exponent_max=cfg.exponent_max)
+        total += res[2]
+        if res[1] < done[i][1]:
+            done[i] = (res[0], res[1], done[i][2], done[i][3] + res[2])
+    return total
+
+
+def _polish(fit_pts, done: list, best: tuple, cfg: FitSettings, f_scale: float):
+    """The ``polish`` best refined starts refined ``polish_nfev`` more evaluations each: (the best of all as
+    (Start, cost, evaluations, source), the evaluations spent)."""
+    order = sorted(range(len(done)), key=lambda i: (done[i][1], i))[:cfg.polish]  # stable: ties by start order
+    total = 0
+    for i in order:
+        res = refine(fit_pts, done[i][0], f_scale=f_scale, max_nfev=cfg.polish_nfev, exponent_max=cfg.exponent_max)
+        total += res[2]
+        if res[1] < best[1] * (1 - 1e-9):
+            best = (res[0], res[1], res[2], done[i][2])
+    return best, total
 
 
 def primitive_fit(points, fitted: Start, *, noise: float | None = None, name: str = "",
@@ -454,13 +525,25 @@ def _param(params, *names):
     return None
 
 
-@functools.lru_cache(maxsize=4)
+#: What a regressor's prediction raises on a cluster it cannot handle, so the cluster is fitted without it:
+#: ValueError (a cloud it does not take, a singular system in its refinement: numpy's LinAlgError and regpn's
+#: CheckpointError are ValueErrors) and ArithmeticError (an overflow under ``np.errstate(all="raise")``).
+#: Anything else, a RuntimeError of a broken model or a TypeError / AttributeError of a bug, propagates.
+REGRESSOR_ERRORS = (ValueError, ArithmeticError)
+
+
 def load_regressor(weights: str = "default"):
     """The regressor a pipeline's ``fit.weights`` names: "default" (the shipped weights; None when they are
-    missing, so fitting runs on template starts alone), another shipped name (``regpn/weights/<name>.pt``)
+    missing, so fitting runs on template starts alone), another shipped name (``regpn/weights/<name>.safetensors``)
     or a path to a checkpoint. A named or path weights that cannot be loaded is a ConfigError."""
     if weights in (None, "", "default"):
-        return _default_regressor()
+        return _default_regressor()  # not cached here: every fit without the shipped weights says so
+    return _named_regressor(weights)
+
+
+@functools.lru_cache(maxsize=4)
+def _named_regressor(weights: str):
+    """:func:`load_regressor` of a shipped name or a path (loaded once a process)."""
     import regpn
     from regpn import runtime
 
@@ -472,37 +555,57 @@ def load_regressor(weights: str = "default"):
         raise ConfigError(f"fit.weights {weights!r}: {exc}") from None
     except regpn.CheckpointError as exc:  # unsafe, corrupt or foreign: its message names the file and why
         raise ConfigError(f"fit.weights: {exc}") from None
-    except Exception as exc:  # anything else the model code raises on a foreign checkpoint
+    except ModuleNotFoundError as exc:  # weights only the torch model runs, on an install without torch
         raise ConfigError(f"fit.weights {weights!r} could not be loaded: {type(exc).__name__}: {exc}") from None
 
 
-@functools.lru_cache(maxsize=1)
 def _default_regressor():
+    """The shipped default regressor, or None with a :class:`~csgfit.exceptions.FitWarning` saying why it is
+    missing (the fit then runs on template starts alone)."""
+    model, why = _shipped_default()
+    if model is None:
+        fit_warning(f"fitting without the regressor: the shipped default weights could not be loaded ({why}); "
+                    f"template starts stand in")
+    return model
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped_default():
+    """(the shipped default regressor, "") or (None, why not), loaded once a process. Missing weights
+    (FileNotFoundError), an unusable file (CheckpointError) or model code this install lacks
+    (ModuleNotFoundError) leave the fit without the regressor; anything else is a bug and propagates."""
+    import regpn
+
     try:
         from regpn import runtime  # numpy inference: a fit never imports torch for the shipped weights
 
-        return runtime.load("default")
-    except Exception:  # no shipped weights (or no model code yet): run without the regressor
-        return None
+        return runtime.load("default"), ""
+    except (FileNotFoundError, ModuleNotFoundError, regpn.CheckpointError) as exc:
+        return None, error_cause(exc)
 
 
 def _regress(points, norm, regressor, seed, n_points):
     """The regressor's parameters for the normalized cluster, refined in its frame (top-3 x 3 (m, M)
-    pairs, the posterior's pick; ~10 ms a cluster) when the regressor supports ``refine``."""
+    pairs, the posterior's pick) when the regressor supports ``refine``; None without a regressor or when it
+    fails on the cluster (:data:`REGRESSOR_ERRORS`, warned and noted)."""
     model = _default_regressor() if regressor == "auto" else regressor
     if model is None:
         return None
+    cloud = resample(norm.points_local, n_points, seed)[None].astype(np.float32)
     try:
-        cloud = resample(norm.points_local, n_points, seed)[None].astype(np.float32)
         try:
             out = model.predict(cloud, refine=True)
         except TypeError:  # a plain predict(clouds) regressor
             out = model.predict(cloud)
-        pred = clip_prediction(np.asarray(out, dtype=np.float64).reshape(-1)[:10])
-        pred[[0, 4]] = np.clip(np.round(pred[[0, 4]]), 1, 9)
-        return pred
-    except Exception:  # a regressor that fails must not break fitting: templates still run
+        pred = np.asarray(out, dtype=np.float64).reshape(-1)[:10]
+        if pred.size != 10:
+            raise ValueError(f"it returned {pred.size} parameters, not 10")
+    except REGRESSOR_ERRORS as exc:  # the cluster's template starts still run: the fit says what it went without
+        fit_warning(f"the regressor failed on a cluster ({error_cause(exc)}); the cluster was fitted without its start")
         return None
+    pred = clip_prediction(pred)
+    pred[[0, 4]] = np.clip(np.round(pred[[0, 4]]), 1, 9)
+    return pred
 
 
 def clip_prediction(pred: np.ndarray) -> np.ndarray:

@@ -121,10 +121,38 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
     """
     del seed  # deterministic procedure; kept so every stage has the same signature
     cfg = config or PreprocessConfig()
-    target_points, normal_k = cfg.target_points, cfg.normal_k
-    outlier_nb = cfg.outlier_neighbors if cfg.remove_outliers else 0
     pts, nrm = check_cloud(points, normals, min_points=_MIN_POINTS, name="points")
-    pts, nrm = pts.copy(), None if nrm is None else nrm.copy()
+    pts, nrm, kept, input_map, voxel = _downsampled_inliers(pts.copy(), None if nrm is None else nrm.copy(), cfg)
+    k = int(min(max(cfg.normal_k, 4), len(pts) - 1))
+    tree = cKDTree(pts)
+    dist, nbr = tree.query(pts, k=k + 1, workers=budget())
+    pca_normals, rms = local_planes(pts, nbr)
+    estimated = nrm is None
+    spacing = float(np.median(dist[:, 1]))
+    if estimated:
+        near = nbr[:, :_ROUGH_K + 1]  # a thin wall's far side and a crease stay out of the first estimate
+        near_normals, near_rms = local_planes(pts, near)
+        rough = _noise_sigma(pts, near_normals, near, near_rms, oriented=False)
+        nrm = estimate_normals(pts, tree, pca_normals, nbr, rough, spacing)
+    else:
+        nrm = _unit_given_normals(pts, nrm, pca_normals)
+    # oriented normals keep the two sides of thin walls out of each other's noise neighbourhoods
+    noise = _noise_level(pts, nrm, tree, nbr, dist, rms)
+    lo, hi = pts.min(0), pts.max(0)
+    return Preprocessed(
+        points=_frozen(pts), normals=_frozen(nrm), diag=float(np.linalg.norm(hi - lo)),
+        voxel_size=float(voxel), noise_sigma=noise, normal_noise_deg=_normal_noise_deg(nrm, nbr),
+        spacing=spacing, kept_index=_frozen(kept.astype(np.int64)),
+        input_map=_frozen(input_map.astype(np.int64)), normals_estimated=bool(estimated))
+
+
+def _downsampled_inliers(pts, nrm, cfg: PreprocessConfig):
+    """Voxel down-sampling to about ``target_points`` and outlier removal (sparse voxels, then the statistical
+    test), as ``cfg`` asks: (points, normals or None, kept index, input map, voxel size (0: not re-sampled)).
+
+    Raises InvalidCloudError when fewer than the minimum points are left."""
+    target_points = cfg.target_points
+    outlier_nb = cfg.outlier_neighbors if cfg.remove_outliers else 0
     m = len(pts)
     voxel = 0.0
     if 0 < target_points < m:
@@ -142,32 +170,18 @@ def preprocess(points, normals=None, config: PreprocessConfig | None = None, *, 
     if len(pts) < _MIN_POINTS:
         raise InvalidCloudError(f"preprocess: only {len(pts)} points left after outlier removal; "
                                 f"expected at least {_MIN_POINTS}")
+    return pts, nrm, kept, input_map, voxel
 
-    k = int(min(max(normal_k, 4), len(pts) - 1))
-    tree = cKDTree(pts)
-    dist, nbr = tree.query(pts, k=k + 1, workers=budget())
-    pca_normals, rms = local_planes(pts, nbr)
-    estimated = nrm is None
-    spacing = float(np.median(dist[:, 1]))
-    if estimated:
-        near = nbr[:, :_ROUGH_K + 1]  # a thin wall's far side and a crease stay out of the first estimate
-        near_normals, near_rms = local_planes(pts, near)
-        rough = _noise_sigma(pts, near_normals, near, near_rms, oriented=False)
-        nrm = estimate_normals(pts, tree, pca_normals, nbr, rough, spacing)
-    else:
-        length = np.linalg.norm(nrm, axis=1)
-        bad = length < 1e-9  # opposite normals averaged away (thin wall inside one voxel)
-        nrm = np.where(bad[:, None], pca_normals, nrm / np.where(bad, 1.0, length)[:, None])
-        if bad.any():
-            nrm[bad] *= np.sign(np.einsum("ij,ij->i", nrm[bad], pts[bad] - pts.mean(0)) + 1e-300)[:, None]
-    # oriented normals keep the two sides of thin walls out of each other's noise neighbourhoods
-    noise = _noise_level(pts, nrm, tree, nbr, dist, rms)
-    lo, hi = pts.min(0), pts.max(0)
-    return Preprocessed(
-        points=_frozen(pts), normals=_frozen(nrm), diag=float(np.linalg.norm(hi - lo)),
-        voxel_size=float(voxel), noise_sigma=noise, normal_noise_deg=_normal_noise_deg(nrm, nbr),
-        spacing=spacing, kept_index=_frozen(kept.astype(np.int64)),
-        input_map=_frozen(input_map.astype(np.int64)), normals_estimated=bool(estimated))
+
+def _unit_given_normals(pts, nrm, pca_normals):
+    """The scan's (voxel-averaged) normals at unit length; where opposite normals averaged away (a thin wall
+    inside one voxel) the local plane's normal, turned away from the centroid."""
+    length = np.linalg.norm(nrm, axis=1)
+    bad = length < 1e-9  # opposite normals averaged away (thin wall inside one voxel)
+    nrm = np.where(bad[:, None], pca_normals, nrm / np.where(bad, 1.0, length)[:, None])
+    if bad.any():
+        nrm[bad] *= np.sign(np.einsum("ij,ij->i", nrm[bad], pts[bad] - pts.mean(0)) + 1e-300)[:, None]
+    return nrm
 
 
 # ----------------------------------------------------------------------------------------------- helpers

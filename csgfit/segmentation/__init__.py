@@ -136,15 +136,7 @@ def segment(points, normals=None, *, config: SegmentationConfig | None = None, s
     """
     cfg = config or SegmentationConfig()
     t0 = perf_counter()
-    if isinstance(points, Preprocessed):
-        if normals is not None:
-            raise SegmentationInputError("normals: expected None when points is a Preprocessed cloud")
-        pre = points
-    elif cfg.preprocess:
-        pre = preprocess(points, normals, seed=seed)
-    else:
-        pre = preprocess(points, normals, PreprocessConfig(target_points=0, remove_outliers=False,
-                                                           normal_k=_AS_GIVEN_NORMAL_K), seed=seed)
+    pre = _preprocessed(points, normals, cfg, seed)
     pts, nrm = pre.points, pre.normals
     t1 = perf_counter()
     eps_sigma, eps_diag = cfg.inlier_scale()
@@ -168,19 +160,39 @@ def segment(points, normals=None, *, config: SegmentationConfig | None = None, s
     for j, idx in enumerate(free_pieces):
         labels[idx] = len(detections) + j
     if not trusted:  # put every segment outward by ray parity (repairs patches the MST linked wrongly)
-        flips = inward_patches(pts, nrm, labels, cKDTree(pts), noise=pre.noise_sigma, spacing=pre.spacing,
-                               seed=seed)
-        if flips.any():
-            nrm = np.where(flips[np.maximum(labels, 0)][:, None] & (labels >= 0)[:, None], -nrm, nrm)
-            nrm.setflags(write=False)
-            detections = [Detection(d.kind, flipped(d.kind, d.model), d.indices, d.arc) if flips[i] else d
-                          for i, d in enumerate(detections)]
+        nrm, detections = _outward(pre, nrm, labels, detections, seed)
     segments = [_analytic_segment(d, pts, nrm) for d in detections]
     segments += [_free_segment(idx, pts, nrm) for idx in free_pieces]
     t3 = perf_counter()
     labels.setflags(write=False)
     timings = {"preprocess": t1 - t0, "detect": t2 - t1, "free": t3 - t2, "total": t3 - t0}
     return Segmentation(tuple(segments), labels, pts, nrm, timings, float(eps), float(angle), pre)
+
+
+def _preprocessed(points, normals, cfg: SegmentationConfig, seed: int) -> Preprocessed:
+    """The cloud :func:`segment` works on: a Preprocessed one as it is, else preprocessed with the defaults
+    (``cfg.preprocess``) or only given unit outward normals (no down-sampling, no outlier removal)."""
+    if isinstance(points, Preprocessed):
+        if normals is not None:
+            raise SegmentationInputError("normals: expected None when points is a Preprocessed cloud")
+        return points
+    if cfg.preprocess:
+        return preprocess(points, normals, seed=seed)
+    return preprocess(points, normals, PreprocessConfig(target_points=0, remove_outliers=False,
+                                                        normal_k=_AS_GIVEN_NORMAL_K), seed=seed)
+
+
+def _outward(pre: Preprocessed, nrm, labels, detections, seed: int):
+    """The normals and detections with every segment that faces inward by ray parity flipped (normals of its
+    points, the detection's model)."""
+    pts = pre.points
+    flips = inward_patches(pts, nrm, labels, cKDTree(pts), noise=pre.noise_sigma, spacing=pre.spacing, seed=seed)
+    if flips.any():
+        nrm = np.where(flips[np.maximum(labels, 0)][:, None] & (labels >= 0)[:, None], -nrm, nrm)
+        nrm.setflags(write=False)
+        detections = [Detection(d.kind, flipped(d.kind, d.model), d.indices, d.arc) if flips[i] else d
+                      for i, d in enumerate(detections)]
+    return nrm, detections
 
 
 def _free_pieces(pts: np.ndarray, labels: np.ndarray, cluster_eps: float, cfg: SegmentationConfig) -> list:

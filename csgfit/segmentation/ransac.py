@@ -6,7 +6,7 @@ subsample of the unassigned points, refits the best few locally (closed-form fit
 accepts the best valid shape (by MSAC support: inliers weighted by their residual) after a robust
 least-squares refit, direction snapping and a split into connected pieces. Further candidates of the same round whose support survives the removal are accepted
 too. A cylinder is all of a faceted prism's facets at once, so it outscores every single facet plane:
-that is what keeps faceted CAD cylinders whole (CSG_NOTES, lesson 3).
+that is what keeps faceted CAD cylinders (30-60 flat sides) whole instead of cut into strips of planes.
 """
 
 from __future__ import annotations

@@ -122,8 +122,10 @@ def distances(kind: str, models: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.ndarray | None):
+    """(dist (H, M), alignment (H, M) or None without normals) of every point against every model of ``kind``
+    (see :func:`distances_and_alignment`)."""
     # The (H, M) work is done in place in a few buffers: with H hypotheses x M points per RANSAC round the
-    # temporaries, not the arithmetic, were the cost. Every expression keeps the operand order of the
+    # temporaries, not the arithmetic, are the cost. Every expression keeps the operand order of the
     # textbook form in the comments, so the results are bit-for-bit those of that form.
     if kind == "plane":
         n, off = models[:, :3], models[:, 3]
@@ -135,21 +137,35 @@ def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.nda
         return _evaluate_torus(models, points, normals)
     pp = np.einsum("ij,ij->i", points, points)[None, :]
     if kind == "sphere":
-        c, r, s = models[:, :3], models[:, 3], models[:, 4]
-        rho = _squared_distance_to(c, points, pp)  # |p - c|
-        np.maximum(rho, 1e-300, out=rho)
-        np.sqrt(rho, out=rho)
-        align = None
-        if normals is not None:  # s (n . p - n . c) / rho
-            align = c @ normals.T
-            np.subtract(np.einsum("ij,ij->i", normals, points)[None, :], align, out=align)
-            align *= s[:, None]
-            align /= rho
-        rho -= r[:, None]
-        return np.abs(rho, out=rho), align
+        return _evaluate_sphere(models, points, normals, pp)
+    t, vv, rho, na, n_radial = _axial_terms(kind, models, points, normals, pp)
+    if kind == "cylinder":
+        return _evaluate_cylinder(models, normals, t, rho, na, n_radial)
+    return _evaluate_cone(models, normals, t, vv, rho, na, n_radial)
+
+
+def _evaluate_sphere(models, points, normals, pp):
+    """:func:`_evaluate` of spheres (centre, radius, orientation sign); ``pp``: (1, M) squared point norms."""
+    c, r, s = models[:, :3], models[:, 3], models[:, 4]
+    rho = _squared_distance_to(c, points, pp)  # |p - c|
+    np.maximum(rho, 1e-300, out=rho)
+    np.sqrt(rho, out=rho)
+    align = None
+    if normals is not None:  # s (n . p - n . c) / rho
+        align = c @ normals.T
+        np.subtract(np.einsum("ij,ij->i", normals, points)[None, :], align, out=align)
+        align *= s[:, None]
+        align /= rho
+    rho -= r[:, None]
+    return np.abs(rho, out=rho), align
+
+
+def _axial_terms(kind, models, points, normals, pp):
+    """The terms cylinders and cones share, about each model's axis ``a`` through ``b``: the axial coordinate
+    ``t``, ``|p - b|^2``, the radial distance ``rho`` and, with normals, ``n . a`` and ``n . p - n . b`` (else
+    None), each (H, M)."""
     axis = models[:, :3] if kind == "cylinder" else models[:, 3:6]
     base = models[:, 3:6] if kind == "cylinder" else models[:, :3]
-    s = models[:, 7]
     t = axis @ points.T  # axial coordinate: a . p - a . b
     t -= np.einsum("ij,ij->i", base, axis)[:, None]
     vv = _squared_distance_to(base, points, pp)  # |p - b|^2
@@ -162,17 +178,27 @@ def _evaluate(kind: str, models: np.ndarray, points: np.ndarray, normals: np.nda
         na = axis @ normals.T
         n_radial = base @ normals.T
         np.subtract(np.einsum("ij,ij->i", normals, points)[None, :], n_radial, out=n_radial)
-    if kind == "cylinder":
-        r = models[:, 6]
-        align = None
-        if normals is not None:  # s n_radial / rho
-            na *= t
-            n_radial -= na
-            n_radial *= s[:, None]
-            n_radial /= rho
-            align = n_radial
-        rho -= r[:, None]
-        return np.abs(rho, out=rho), align
+    return t, vv, rho, na, n_radial
+
+
+def _evaluate_cylinder(models, normals, t, rho, na, n_radial):
+    """:func:`_evaluate` of cylinders from their :func:`_axial_terms` (radius ``models[:, 6]``, sign ``[:, 7]``)."""
+    s, r = models[:, 7], models[:, 6]
+    align = None
+    if normals is not None:  # s n_radial / rho
+        na *= t
+        n_radial -= na
+        n_radial *= s[:, None]
+        n_radial /= rho
+        align = n_radial
+    rho -= r[:, None]
+    return np.abs(rho, out=rho), align
+
+
+def _evaluate_cone(models, normals, t, vv, rho, na, n_radial):
+    """:func:`_evaluate` of cones from their :func:`_axial_terms` (half angle ``models[:, 6]``, sign ``[:, 7]``):
+    the distance to the sheet where its nearest point is on it, else to the apex."""
+    s = models[:, 7]
     ca, sa = np.cos(models[:, 6])[:, None], np.sin(models[:, 6])[:, None]
     align = None
     if normals is not None:  # s (ca n_radial / rho - sa na)

@@ -286,8 +286,26 @@ def virtual_scan(mesh, config: ScannerConfig | None = None, seed: int = 0) -> Vi
     diag = float(np.linalg.norm(Vp.max(0) - Vp.min(0)))
     centre = to_scan[:3, 3]  # the part's bounding-box centre in the scan frame
     cams, frames = _rig(cfg, rng["rig"], centre, diag)
+    res, shots = _shots(raycasting_scene((Vp, F)), to_scan, cams, frames, cfg)
+    reg = _registration_errors(cfg, rng["registration"], centre, diag)
+    pts, views, inc = _surface_points(shots, reg, cfg, rng["noise"], cfg.noise_frac * diag)
+    n_surface = sum(len(p) for p in pts)
+    stray_pts, stray_views = _stray_points(cfg, rng["stray"], shots, reg, posed.bounds, diag, n_surface)
+    points = np.concatenate(pts + [stray_pts])
+    view = np.concatenate(views + [stray_views]).astype(np.int64)
+    stray = np.r_[np.zeros(n_surface, bool), np.ones(len(stray_pts), bool)]
+    incidence = np.r_[np.concatenate(inc), np.full(len(stray_pts), np.nan)]
+    order = rng["order"].permutation(len(points))
+    return VirtualScan(np.ascontiguousarray(points[order]), view[order], stray[order], incidence[order], pose,
+                       scale, diag, posed, cams, reg, int(res), cfg, int(seed))
+
+
+def _shots(scene, to_scan, cams, frames, cfg: ScannerConfig) -> tuple[int, list]:
+    """Every view cast at the resolution that gives about ``cfg.points`` points: a probe, then at most two
+    corrections by the square root of the count's ratio. Returns (resolution, shots).
+
+    Raises ParameterError when no camera sees the part."""
     half = np.tan(np.arcsin(min(0.5 / cfg.distance, 0.999))) * 1.02
-    scene = raycasting_scene((Vp, F))
 
     def cast(res: int) -> list[_Shot]:
         return [_cast_view(scene, to_scan, c, f, res, half, cfg.grazing_deg) for c, f in zip(cams, frames)]
@@ -304,27 +322,23 @@ def virtual_scan(mesh, config: ScannerConfig | None = None, seed: int = 0) -> Vi
         if new == res and res != _PROBE:
             break
         res, shots = new, cast(new)
+    return res, shots
 
-    sigma0 = cfg.noise_frac * diag
-    reg = _registration_errors(cfg, rng["registration"], centre, diag)
+
+def _surface_points(shots, reg, cfg: ScannerConfig, rng, sigma0: float):
+    """The surface points of every shot, range noise ``sigma0`` grown at grazing incidence (at most
+    ``noise_gain_max``) along the ray, moved by the view's registration error: per view (points, view index,
+    incidence in degrees)."""
     pts, views, inc = [], [], []
     for k, s in enumerate(shots):
         keep = s.keep
         cos = s.cos[keep]
-        z = rng["noise"].standard_normal(int(keep.sum()))
+        z = rng.standard_normal(int(keep.sum()))
         t = s.t[keep] + z * sigma0 * np.minimum(1.0 / cos, cfg.noise_gain_max)
         pts.append(_apply(reg[k], s.origin + t[:, None] * s.dirs[keep]))
         views.append(np.full(len(t), k))
         inc.append(np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))))
-    n_surface = sum(len(p) for p in pts)
-    stray_pts, stray_views = _stray_points(cfg, rng["stray"], shots, reg, posed.bounds, diag, n_surface)
-    points = np.concatenate(pts + [stray_pts])
-    view = np.concatenate(views + [stray_views]).astype(np.int64)
-    stray = np.r_[np.zeros(n_surface, bool), np.ones(len(stray_pts), bool)]
-    incidence = np.r_[np.concatenate(inc), np.full(len(stray_pts), np.nan)]
-    order = rng["order"].permutation(len(points))
-    return VirtualScan(np.ascontiguousarray(points[order]), view[order], stray[order], incidence[order], pose,
-                       scale, diag, posed, cams, reg, int(res), cfg, int(seed))
+    return pts, views, inc
 
 
 # ---------------------------------------------------------------------------------------------

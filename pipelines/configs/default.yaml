@@ -18,7 +18,7 @@ preprocess:
 
 segmentation:
   stage: ransac_dbscan
-  shapes: [cylinder, plane, sphere, cone, torus]   # tried in this order: cylinders before planes (CSG_NOTES lesson 3)
+  shapes: [cylinder, plane, sphere, cone, torus]   # tried in this order: cylinders first keep faceted ones whole
   distance_frac: auto       # RANSAC inlier distance; auto = 3 sigma of the estimated noise
   min_points: 50            # fewest inliers of a detected shape (and at least 0.25 % of the points)
   max_shapes: 30            # most shapes extracted
@@ -31,12 +31,12 @@ segmentation:
 
 fit:
   stage: regpn_refine
-  weights: default          # regressor checkpoint: "default" (shipped), a shipped name or a path to a .pt file
+  weights: default          # regressor checkpoint: "default" (shipped), a shipped name or a path to a .safetensors file
   n_points: 512             # points per cluster fed to the regressor (farthest-point resampling)
   multi_start: [regressor, rounded_box, box, cylinder]   # refinement starts; the best fit wins (the
                             # rounded box beside the regressor: benchmarks/results/cluster_starts.md)
   refine_steps: 60          # refinement iterations per start (0 = regressor output only)
-  exponent_max: 100.0       # bound on every exponent n: unbounded n runs off (CSG_NOTES lesson 5)
+  exponent_max: 100.0       # bound on every exponent n: unbounded n runs off
   body_weights: parts       # regressor of the part's free-form body (hex nuts, star knobs, gears): its m
   body_starts: [regressor, symmetry, rounded_box]   # the body regressor's top m values, the measured
                             # symmetry harmonic, the rounded box (benchmarks/results/supershape_parts.md)
@@ -45,7 +45,7 @@ assemble:
   stage: greedy_labelled
   epsilon_frac: auto        # labelled samples p +- eps n; auto = 3 sigma, capped at half the wall
   n_volume_samples: 20000   # uniform samples in the box labelled by a vote of nearby normals
-  max_primitives: 24        # largest tree (16 bound the larger InverseCSG models: benchmarks/results/external_cap24.md)
+  max_primitives: 24        # largest tree (a cap of 16 held back the larger InverseCSG models)
   size_penalty: 0.001       # objective cost per primitive (fewer primitives at equal fit)
   min_gain: 0.0             # a search step is progress only when it gains more than this (fraction of the
                             # surface samples' weight); 0: any gain

@@ -34,7 +34,7 @@ fit:
   exponent_max: 100.0
 
 assemble:
-  stage: beam_labelled      # beam search with reordering instead of a greedy list (CSG_NOTES lesson 2)
+  stage: beam_labelled      # beam search with reordering instead of a greedy list (brittle on nested features)
   epsilon_frac: auto
   n_volume_samples: 40000
   max_primitives: 32

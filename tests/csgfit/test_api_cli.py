@@ -96,6 +96,35 @@ def test_csgfit_accessors(fits, tmp_path):
     assert "4 primitives" in repr(fit)
 
 
+def test_what_the_fit_went_without_is_warned_and_noted_in_tree_json(monkeypatch):
+    """A regressor failing on the part (an expected error, csgfit.fit.REGRESSOR_ERRORS): the fit goes on with
+    its other starts, warns the cause and keeps it in metrics["notes"]; the tree.json stays schema-valid. A fit
+    with nothing to say has no notes."""
+    from csgfit.exceptions import FitWarning
+    from csgfit.fit import clusters
+
+    class Failing:
+        def predict(self, clouds, refine=False):
+            raise ValueError("cannot take this cloud")
+
+        def predict_symmetry(self, clouds, k=3, seed=0):
+            raise ValueError("cannot take this cloud")
+
+    scene = make_scene("polygon_prism", 2010, random_pose=True)
+    pts, nrm = scan_scene(scene, n_points=6000, seed=1)
+    monkeypatch.setattr(clusters, "load_regressor", lambda weights: Failing())
+    with pytest.warns(FitWarning, match="regressor failed"):
+        fit = csgfit.fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
+    notes = fit.metrics["notes"]
+    assert notes and all("ValueError: cannot take this cloud" in n for n in notes), notes
+    assert fit.metrics["fallback"] is False and fit.tree.n_primitives >= 1
+    doc = json.loads(fit.to_json())
+    assert doc["metrics"]["notes"] == notes
+    loads_tree_json(fit.to_json())  # validates against the shipped schema
+    monkeypatch.undo()
+    assert "notes" not in csgfit.fit_primitives(np.c_[pts, nrm], seed=0, threads=1).metrics
+
+
 def test_same_seed_gives_byte_identical_tree_json():
     _, pts, nrm = _scan("plate_holes", 0, {})
     a = csgfit.fit_primitives(np.c_[pts, nrm], seed=3, threads=1).to_json()

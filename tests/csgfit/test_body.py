@@ -46,6 +46,29 @@ def test_fit_body_finds_m_from_the_harmonic_alone():
     assert res.rmse < 1e-3 * float(np.linalg.norm(np.ptp(pts, axis=0)))
 
 
+class _Raising:
+    def __init__(self, error):
+        self.error = error
+
+    def predict_symmetry(self, clouds, k=3, seed=0):
+        raise self.error
+
+
+def test_a_failing_body_regressor_is_warned_and_the_symmetry_start_still_wins():
+    from csgfit.exceptions import FitWarning
+
+    _, pts, nrm = _body_points(polygon_params(12), [20.0, 20.0, 6.0])
+    with pytest.warns(FitWarning, match=r"body regressor failed \(ValueError: bad cloud\)"):
+        res, info = fit_body(pts, nrm, body_regressor=_Raising(ValueError("bad cloud")))
+    assert info["regressor_m"] == [] and info["m"] == 12 and res.source.startswith("symmetry-12")
+
+
+def test_a_broken_body_regressor_is_not_swallowed():
+    _, pts, nrm = _body_points(polygon_params(12), [20.0, 20.0, 6.0])
+    with pytest.raises(RuntimeError, match="broken"):
+        fit_body(pts, nrm, body_regressor=_Raising(RuntimeError("broken model")))
+
+
 @pytest.fixture(scope="module")
 def body_regressor():
     from csgfit.fit import load_regressor

@@ -224,3 +224,30 @@ def test_eight_boxes_in_eight_orientations_each_get_a_frame():
     fit = csgfit.fit_primitives(np.hstack([pts, mesh.face_normals[face]]), seed=0, threads=2)
     assert fit.metrics["verdict"] == "good"
     assert fit.metrics["coverage"] > 0.95 and fit.metrics["cd"] < 0.004
+
+
+class _Unbuildable:
+    """A candidate whose primitive's solid cannot be built: ``to_manifold`` raises ``error``."""
+
+    def __init__(self, error):
+        self.error = error
+        self.primitive = self
+
+    def to_manifold(self, *resolution):
+        raise self.error
+
+
+def test_a_tree_that_cannot_be_evaluated_is_warned_and_its_pruning_trial_skipped():
+    """What evaluating a tree may raise (csgfit.assemble.build.EVALUATION_ERRORS): the quick Chamfer of the
+    pruning trials is inf (the trial is not taken), with a FitWarning naming the cause; a bug propagates."""
+    from csgfit.assemble.build import _quick_cd
+    from csgfit.exceptions import CsgfitError, FitWarning
+    from csgfit.notes import collecting_notes
+
+    P = np.random.default_rng(0).random((50, 3))
+    for error in (ValueError("manifold3d rejected the mesh: NotManifold"), CsgfitError("status NotManifold")):
+        with collecting_notes() as notes, pytest.warns(FitWarning, match="pruning was not tried"):
+            assert _quick_cd([("union", 0)], [_Unbuildable(error)], P, {}, 0) == float("inf")
+        assert len(notes) == 1 and "NotManifold" in notes[0]
+    with pytest.raises(AttributeError):
+        _quick_cd([("union", 0)], [_Unbuildable(AttributeError("a bug of ours"))], P, {}, 0)

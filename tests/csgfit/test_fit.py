@@ -97,7 +97,20 @@ def test_multi_start_prefers_the_right_kind():
     assert res.source.startswith("cylinder")
 
 
-def test_regressor_start_is_used_and_failures_are_harmless():
+class _Raising:
+    """A regressor whose prediction raises ``error``."""
+
+    def __init__(self, error: BaseException):
+        self.error = error
+
+    def predict(self, clouds, refine=False):
+        raise self.error
+
+    def predict_symmetry(self, clouds, k=3, seed=0):
+        raise self.error
+
+
+def test_regressor_start_is_used():
     P, N = _posed_samples(TEMPLATES["rounded_box"], [2.0, 2.0, 2.0], seed=6)
 
     class Fixed:
@@ -105,16 +118,80 @@ def test_regressor_start_is_used_and_failures_are_harmless():
             assert clouds.shape == (1, 512, 3)
             return np.asarray([TEMPLATES["rounded_box"]])
 
-    class Broken:
-        def predict(self, clouds, refine=False):
-            raise RuntimeError("no weights")
-
     starts = fit_starts(P, N, kinds=["regressor"], regressor=Fixed())
     assert [s.source for s in starts] == ["regressor"]
     res = fit_primitive(P, N, kinds=["regressor"], regressor=Fixed())
     assert res.source == "regressor" and res.rmse < 1e-3 * 4
-    fallback = fit_starts(P, N, kinds=["regressor"], regressor=Broken())
-    assert [s.source for s in fallback] == ["template-rounded_box"]
+
+
+@pytest.mark.parametrize("error", [ValueError("clouds must have shape (B, N, 3)"),
+                                   np.linalg.LinAlgError("singular matrix"), FloatingPointError("overflow")])
+def test_a_regressor_failing_on_a_cluster_is_warned_and_noted_and_the_fit_goes_on(error):
+    """The errors a prediction raises on a cluster it cannot handle (csgfit.fit.REGRESSOR_ERRORS): the rounded
+    box stands in, with a FitWarning naming the cause and the same line as a note of the fit."""
+    from csgfit.exceptions import FitWarning
+    from csgfit.notes import collecting_notes
+
+    P, N = _posed_samples(TEMPLATES["rounded_box"], [2.0, 2.0, 2.0], seed=6)
+    with collecting_notes() as notes, pytest.warns(FitWarning, match="regressor failed") as caught:
+        res = fit_primitive(P, N, kinds=["regressor"], regressor=_Raising(error))
+    assert res.source == "template-rounded_box" and np.isfinite(res.rmse)
+    assert len(notes) == 1 and type(error).__name__ in notes[0] and str(error) in notes[0]
+    assert str(caught[0].message) == notes[0]
+
+
+def test_a_regressor_returning_too_few_parameters_is_a_failure_on_the_cluster():
+    from csgfit.exceptions import FitWarning
+
+    class Short:
+        def predict(self, clouds, refine=False):
+            return np.ones((1, 7))
+
+    P, N = _posed_samples(TEMPLATES["rounded_box"], [2.0, 2.0, 2.0], seed=6)
+    with pytest.warns(FitWarning, match="7 parameters, not 10"):
+        res = fit_primitive(P, N, kinds=["regressor"], regressor=Short())
+    assert res.source == "template-rounded_box"
+
+
+@pytest.mark.parametrize("error", [RuntimeError("a broken model"), AttributeError("a bug of ours"),
+                                   KeyError("state_dict")])
+def test_a_broken_regressor_is_not_swallowed(error):
+    """Anything but REGRESSOR_ERRORS is a broken model or a bug: it propagates instead of a quietly worse fit."""
+    P, N = _posed_samples(TEMPLATES["rounded_box"], [2.0, 2.0, 2.0], seed=6)
+    with pytest.raises(type(error)):
+        fit_primitive(P, N, kinds=["regressor"], regressor=_Raising(error))
+
+
+def test_missing_shipped_weights_are_warned_and_noted(monkeypatch):
+    from csgfit.exceptions import FitWarning
+    from csgfit.fit import supershape_fit
+    from csgfit.notes import collecting_notes
+
+    monkeypatch.setattr(supershape_fit, "_shipped_default",
+                        lambda: (None, "FileNotFoundError: shipped weights missing: default.safetensors"))
+    P, N = _posed_samples(TEMPLATES["rounded_box"], [2.0, 2.0, 2.0], seed=6)
+    with collecting_notes() as notes, pytest.warns(FitWarning, match="without the regressor"):
+        res = fit_primitive(P, N, kinds=["regressor"], regressor="auto")
+    assert res.source == "template-rounded_box"
+    assert notes and "shipped weights missing" in notes[0]
+
+
+def test_fit_settings_defaults_and_overrides():
+    """FitSettings' defaults of pipeline keys are the schema's; keyword overrides give the same fit as the
+    settings object they replace fields of; an unknown setting is a TypeError."""
+    from csgfit.fit import FitConfig, FitSettings
+    from pipelines.schema import defaults
+
+    plain, schema = FitSettings(), defaults("fit", "regpn_refine")
+    assert plain.exponent_max == schema["exponent_max"] and plain.regressor_points == schema["n_points"]
+    stage = FitSettings.of_stage(FitConfig(multi_start=("box", "box", "cylinder")))
+    assert stage.kinds == ("box", "cylinder") and stage.max_nfev == schema["refine_steps"]
+    P, N = _posed_samples(BOX_SHAPE, [3.0, 1.0, 1.0], n=1500, seed=7)
+    a = fit_primitive(P, N, FitSettings(kinds=("box",), max_nfev=20), regressor=None)
+    b = fit_primitive(P, N, kinds=["box"], max_nfev=20, regressor=None)
+    assert a.primitive == b.primitive and a.rmse == b.rmse
+    with pytest.raises(TypeError):
+        fit_primitive(P, N, regressor=None, no_such_setting=1)
 
 
 def test_fit_is_deterministic():
@@ -145,22 +222,22 @@ def test_flat_cluster_does_not_break_the_fit(seed):
 def test_fit_weights_setting_is_honoured(tmp_path):
     from csgfit.exceptions import ConfigError
     from csgfit.fit import load_regressor
-    from regpn.predict import WEIGHTS_DIR
+    from regpn.checkpoint import WEIGHTS_DIR
 
     shipped = load_regressor("default")
-    by_path = load_regressor(str(WEIGHTS_DIR / "default.pt"))
+    by_path = load_regressor(str(WEIGHTS_DIR / "default.safetensors"))
     assert shipped is not None and by_path is not None and by_path is not shipped
     x = np.asarray(ss.sample_surface(TEMPLATES["rounded_box"], 512, seed=0), dtype=np.float32)
     assert np.array_equal(shipped.predict(x), by_path.predict(x))
     with pytest.raises(ConfigError, match="no_such_weights"):
         load_regressor("no_such_weights")
-    with pytest.raises(ConfigError, match="missing.pt"):
-        load_regressor(str(tmp_path / "missing.pt"))
-    bad = tmp_path / "bad.pt"
+    with pytest.raises(ConfigError, match="missing.safetensors"):
+        load_regressor(str(tmp_path / "missing.safetensors"))
+    bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="bad.pt: not a readable torch checkpoint") as info:
+    with pytest.raises(ConfigError, match="bad.safetensors: not a regpn checkpoint") as info:
         load_regressor(str(bad))
-    assert str(info.value).count("bad.pt") == 1 and "\n" not in str(info.value)
+    assert str(info.value).count("bad.safetensors") == 1 and "\n" not in str(info.value)
 
 
 @pytest.mark.parametrize("kind", ["supershape", "box", "cylinder", "sphere"])
