@@ -62,6 +62,7 @@ def fits():
 
 @pytest.mark.parametrize("kind,seed,kw,n_prims,max_cd,min_iou", CASES,
                          ids=[f"{c[0]}{c[1]}{'-noisy' if c[2] else ''}" for c in CASES])
+@pytest.mark.slow
 def test_parts_are_recovered(fits, kind, seed, kw, n_prims, max_cd, min_iou):
     scene, fit = fits[(kind, seed, bool(kw))]
     mesh = fit.to_mesh()
@@ -220,6 +221,7 @@ def test_console_script_and_fast_import(tmp_path):
     assert res.returncode == 2 and len(_lines(res.stderr)) == 1 and "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 def test_a_scan_far_from_the_origin_fits_as_it_does_near_it():
     """A part 1 km from the origin (a scan in a site's frame, mm) is fitted in small coordinates and handed back
     in the input's: the same tree, moved by the offset (at that distance float32 stages lose 0.06 mm)."""

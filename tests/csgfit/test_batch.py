@@ -32,6 +32,7 @@ def test_find_scans(scan_dir, tmp_path):
         find_scans(tmp_path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("engine", ["local", "dask"])
 def test_batch_engines(scan_dir, tmp_path, engine):
     if engine == "dask":
@@ -49,6 +50,7 @@ def test_batch_engines(scan_dir, tmp_path, engine):
     assert rep2.counts == {"ok": 0, "skipped": 3, "failed": 1}
 
 
+@pytest.mark.slow
 def test_batch_same_trees_as_single_runs(scan_dir, tmp_path):
     a = fit_batch(scan_dir, tmp_path / "a", workers=1, pipeline="fast", progress=False)
     b = fit_batch(scan_dir, tmp_path / "b", workers=2, pipeline="fast", progress=False)

@@ -163,6 +163,7 @@ def test_hex_nut_is_one_prism_minus_a_bore():
     assert body["in_tree"] and body["m"] == 6 and body["offered"][0]["regressor_m"][0] == 6
 
 
+@pytest.mark.slow
 def test_star_knob_is_a_star_plus_a_boss_minus_a_bore():
     """Before the boss-free body (and a start sized to the star's points) this knob came out as 16 primitives."""
     scene = make_scene("star_knob", 2001, random_pose=True)  # m = 5

@@ -206,6 +206,7 @@ def test_pack_columns_equals_packbits_of_the_stacked_matrix(order):
         assert got.flags["C_CONTIGUOUS"] and np.array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_eight_boxes_in_eight_orientations_each_get_a_frame():
     """One frame per orientation, up to BuildConfig.max_frames (12): with 6 frames this part came back poor
     (coverage 0.82, cd 0.0120); measured with 12: coverage 0.964, cd 0.0027, 11 primitives, good."""

@@ -140,6 +140,7 @@ def test_big_cloud_is_downsampled_not_crashing(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_byte_identical_across_runs_and_threads(scan_file, tmp_path):
     outs = []
     for i, threads in enumerate(("1", "2", "2")):
@@ -190,6 +191,7 @@ def small_example():
     return min(sorted((REPO / "examples").glob("*.ply")), key=lambda p: p.stat().st_size)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(SIGINT_MOMENTS))
 def test_sigint_at_any_moment(case, small_example, tmp_path):
     moment, code, files = SIGINT_MOMENTS[case]

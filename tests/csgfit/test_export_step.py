@@ -237,6 +237,7 @@ def test_boolean_that_stays_wrong_is_written_faceted_with_a_warning(tmp_path):
     assert not faceted or "written as the faceted solid of its mesh" in str(faceted[0].message)
 
 
+@pytest.mark.slow
 def test_solid_that_disagrees_with_its_mesh_is_replaced_by_the_mesh_solid(tmp_path, monkeypatch):
     """An exact solid that disagrees with the tree's mesh is not written: the mesh's faceted solid is, with an
     ExportWarning (here the mesh is made 10 % larger, so every exact rebuild disagrees)."""

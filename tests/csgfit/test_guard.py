@@ -43,6 +43,7 @@ def test_check_fit_tells_a_box_from_a_wild_cylinder():
     assert stray.reach > 0.25 and stray.wild
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["box", "l_bracket"])
 def test_stray_points_far_away_never_yield_a_primitive_beyond_the_margin(kind):
     pts, nrm = scan_scene(make_scene(kind, 0), 8000, seed=0)
@@ -69,6 +70,7 @@ def _wild_assembly(monkeypatch, pts):
     monkeypatch.setitem(stages.STAGES["assemble"], "greedy_labelled", stages.Stage(wild, greedy.settings))
 
 
+@pytest.mark.slow
 def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
     pts, nrm = scan_scene(make_scene("l_bracket", 0), 4000, seed=0)
     _wild_assembly(monkeypatch, pts)
@@ -83,6 +85,7 @@ def test_a_tree_worse_than_the_hull_falls_back_with_a_warning(monkeypatch):
     assert _reach(fit.to_mesh(), pts) <= 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("strict", [False, True])
 def test_cli_shows_the_verdict_and_strict_makes_a_fallback_exit_9(monkeypatch, tmp_path, capsys, strict):
     from csgfit.cli import main
@@ -205,6 +208,7 @@ def test_retry_seeds_are_stable_distinct_and_32_bit():
     assert seeds[:3] == [retry_seed(0, i) for i in range(1, 4)]
 
 
+@pytest.mark.slow
 def test_a_fallback_is_tried_with_other_seeds_and_a_fitted_tree_kept(monkeypatch):
     pts, nrm = scan_scene(make_scene("box", 0), 3000, seed=0)
     _shrunk_at_seed_zero(monkeypatch)
@@ -228,6 +232,7 @@ def test_a_fallback_is_tried_with_other_seeds_and_a_fitted_tree_kept(monkeypatch
     assert once.metrics["fallback"] == "convex_hull" and "attempts" not in once.metrics
 
 
+@pytest.mark.slow
 def test_a_poor_fit_keeps_the_try_nearest_the_scan(monkeypatch):
     import csgfit.assemble.guard as guard
 

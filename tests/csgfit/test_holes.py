@@ -147,6 +147,7 @@ def test_the_coaxial_pin_holes_of_a_clevis_are_not_joined_across_the_air_between
                       spacing=0.8) == []
 
 
+@pytest.mark.slow
 def test_a_scanned_pipe_tee_comes_back_with_its_bores_through():
     # the conditions benchmark's mm_6_views pipe tee: its bores were fitted from each opening and left a plug
     # in the middle (IoU 0.515, 5 primitives, verdict good); joined: measured IoU 0.988, CD 0.0024, 4 primitives

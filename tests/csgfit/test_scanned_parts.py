@@ -23,6 +23,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, seed, preset, prims, max_cd, min_iou, verdict", CASES)
 def test_scanner_like_part(kind, seed, preset, prims, max_cd, min_iou, verdict):
     scene = make_scene(kind, seed)

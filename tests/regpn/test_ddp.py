@@ -16,6 +16,7 @@ from regpn.checkpoint import load_checkpoint
 from regpn.synth import SynthConfig, write_dataset
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_torchrun_two_ranks_weights_equal(tmp_path):
     torchrun = Path(sys.executable).with_name("torchrun")

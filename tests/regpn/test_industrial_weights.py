@@ -41,6 +41,7 @@ def test_industrial_weights_are_described(reg):
     assert reg.preset.name == "industrial"
 
 
+@pytest.mark.slow
 def test_industrial_network_and_refined(reg, fresh):
     pts, true, mean = fresh
     pred = reg.predict(pts)

@@ -46,6 +46,7 @@ def test_weights_are_small_and_described(reg):
     assert reg.model.name == "regpn_plus"
 
 
+@pytest.mark.slow
 def test_network_beats_mean_predictor(reg, fresh):
     pts, true, mean = fresh
     pred = reg.predict(pts)

@@ -53,6 +53,7 @@ def test_mean_predictor_scores_like_metrics_md():
     assert 0.015 < np.median(cds) < 0.06    # METRICS.md: ~0.035
 
 
+@pytest.mark.slow
 def test_cd_iou_identity_and_floor():
     p = np.array([5, 30, 40, 50, 3, 20, 60, 25, 1, 1.0])
     cd, iou = shape_cd_iou(p, p)
@@ -183,6 +184,7 @@ def test_augmented_training_with_extra_data(tiny_data, tmp_path):
               show_progress=False)
 
 
+@pytest.mark.slow
 def test_sigint_leaves_a_checkpoint_that_resumes_exactly(tiny_data, tmp_path):
     """SIGINT during `regpn train`: exit 130, a one-line message, and last.safetensors from which --resume
     reaches the same weights as a run that was never interrupted."""
