@@ -213,15 +213,26 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
     (:func:`_guarded`, :func:`_best_of_seeds`), within ``threads``: (the chain, the first run's result, what
     :func:`_best_of_seeds` returns, the notes of every stage run)."""
     from .notes import collecting_notes
-    from .stages import ScanInput, build_chain
+    from .stages import ChainResult, ScanInput, build_chain
 
     # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
     # torch regressor of a user's checkpoint holds its forward pass to one thread itself
     with thread_limit(threads, torch=False), collecting_notes() as notes:
         chain = build_chain(cfg)
-        result = chain.run(ScanInput(points, normals), seed=seed, progress=progress)
+        head = chain.run(ScanInput(points, normals), seed=seed, progress=progress, stop=2)
+        quick = _completed_at_once(chain, head, seed)
+        if quick is not None:  # one primitive is the whole capture: no fit, no assembly
+            return chain, quick[0], (*quick[1], None, {}, ()), notes
+        result = chain.run(head.output, seed=seed, progress=progress, start=2)
+        result = ChainResult(result.output, {**{k: v for k, v in head.timings.items() if k != "total"},
+                                             **result.timings})
+        result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
         guarded = _guarded(chain, result.output, seed)
-        best = _best_of_seeds(chain, result.output, guarded, seed, progress)
+        completed = _completed(chain, result.output, guarded, seed)
+        if completed is not None:  # one primitive completes the capture better: no other seeds to try
+            best = (*completed, None, {}, result.output.fits)
+        else:
+            best = _best_of_seeds(chain, result.output, guarded, seed, progress)
     return chain, result, best, notes
 
 
@@ -274,8 +285,10 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "surface_to_scan_limit": None if check is None else check.extra_limit,
         "surface_unsupported": None if check is None else check.unsupported,
         "reach": None if check is None else check.reach,
-        "retried": retried, "verdict": verdict(check, coverage, fallback),
+        "retried": retried,
+        "verdict": m["completion"]["verdict"] if m.get("completion") else verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
+        **({"completion": m["completion"]} if m.get("completion") else {}),
     }
 
 
@@ -409,3 +422,84 @@ def _guarded(chain, out, seed: int):
     build = replace(out.build, tree=tree, mesh=mesh, metrics=metrics)
     hull_check = check_fit(P, mesh, seed=seed, hull_cd=check.hull_cd, normals=N, spacing=spacing)
     return replace(out, build=build), hull_check, bool(out.fits), [f"the fitted tree {why}; returned the convex hull instead"]
+
+
+def _completed_at_once(chain, head, seed: int):
+    """Right after segmentation: a one-sided capture that one completed primitive explains as a whole
+    (:func:`csgfit.assemble.completion.stands_alone`) is that primitive, and the fit and assembly stages are not
+    run. Returns (ChainResult, what :func:`_guarded` returns) or None."""
+    from .assemble.completion import MIN_ONE_SIDED, complete, one_sidedness, stands_alone
+    from .stages import ChainResult
+
+    out = head.output
+    seg = out.segmentation
+    if not chain.output.check_against_scan or one_sidedness(seg.normals) < MIN_ONE_SIDED:
+        return None
+    for cand in complete(seg)[:1]:
+        if stands_alone(cand, seg):
+            done, check = _completion_tried(cand, out, chain.output, seed, None, "not fitted")
+            if _sane(done, seg.points):
+                return ChainResult(done, dict(head.timings)), (done, check, False, [])
+    return None
+
+
+def _sane(done, points) -> bool:
+    """A completed primitive is at most twice the cloud's size (the guard's hull test does not apply: the
+    completed back is far from every scanned point by design)."""
+    P = np.asarray(points)
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    return float(np.linalg.norm(np.subtract(*done.build.mesh.bounds))) <= 2.0 * diag
+
+
+def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
+    """The completed primitive as an assembly of its own (tree, mesh, metrics with ``completion``) and its
+    :class:`~csgfit.assemble.guard.FitCheck`."""
+    from .assemble.build import BuildResult, chamfer_to_scan
+    from .assemble.completion import completion_verdict
+    from .assemble.guard import check_fit
+    from .csg.evaluate import mesh_of
+    from .csg.tree import CSGTree
+    from .stages import Assembled
+
+    seg = out.segmentation
+    P, N = seg.points, seg.normals
+    res = output.mesh_resolution
+    tree = CSGTree.leaf(cand.primitive)
+    mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
+    check = check_fit(P, mesh, seed=seed, hull_cd=hull_cd, normals=N, spacing=out.pre.spacing)
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    info = {"kind": cand.kind, "explained": round(cand.explained, 4), "tolerance": cand.tol,
+            "assumptions": list(cand.assumptions), "replaced": replaced,
+            "scan_to_fit": cand.distance / diag, "verdict": completion_verdict(cand.explained, cand.distance / diag)}
+    metrics = {"fallback": False, "n_prims": 1, "completion": info, "cd_scan": chamfer_to_scan(mesh, P) / diag,
+               "label_error": None, "snaps": 0, "design_intent": None}
+    return Assembled(out.pre, seg, (), BuildResult(tree, mesh, metrics, {})), check
+
+
+def _completed(chain, out, guarded, seed: int):
+    """A one-sided capture (:func:`csgfit.assemble.completion.one_sidedness`) whose tree is poor, falls back, or
+    lies farther from the scan than one completed primitive (a cylinder from its seen arc, a box from two or
+    three seen faces: :func:`csgfit.assemble.completion.complete`) is that primitive, with what it assumes of the
+    unseen side in ``metrics["completion"]``; judged on the scan's side only (scan -> surface), since the
+    completed back is assumed, not measured. Returns what :func:`_guarded` returns, or None to keep the tree."""
+    from .assemble.completion import MIN_EXPLAINED, MIN_ONE_SIDED, complete, one_sidedness
+
+    tree_out, check = guarded[0], guarded[1]
+    output = chain.output
+    seg = out.segmentation
+    if not output.check_against_scan or check is None or one_sidedness(seg.normals) < MIN_ONE_SIDED:
+        return None
+    P = seg.points
+    kept = _verdict_of(tree_out, check, output)
+    best = None
+    for cand in complete(seg)[:2]:
+        if cand.explained < MIN_EXPLAINED:
+            continue
+        done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)
+        if not _sane(done, P) or (kept not in ("poor", "fallback") and c2.scan_to_fit >= check.scan_to_fit):
+            continue
+        if best is None or c2.scan_to_fit < best[1].scan_to_fit:
+            best = (done, c2)
+    if best is None:
+        return None
+    return best[0], best[1], False, []

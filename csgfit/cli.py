@@ -535,15 +535,22 @@ def _summary(fit, seconds, verbose):
     cd = m.get("cd_seen") if m.get("cd_seen") is not None else m.get("cd")
     verdict = m.get("verdict") or ("fallback" if m.get("fallback") else "poor")
     colour = {"good": "green", "partial": "cyan", "poor": "yellow", "fallback": "red"}.get(verdict, "yellow")
-    table.add_row(str(m.get("n_prims")), _num(cd), "-" if seen is None else f"{seen:.2f}",
+    prims = f"hull ({m.get('n_prims')} planes)" if m.get("fallback") == "convex_hull" else str(m.get("n_prims"))
+    table.add_row(prims, _num(cd), "-" if seen is None else f"{seen:.2f}",
                   "-" if cov is None else f"{cov:.3f}", f"[{colour}]{verdict}[/{colour}]", f"{seconds:.1f}")
     console = _console(stderr=False)
     console.print(table)
     if verdict == "poor":
+        from .assemble.completion import completion_reasons
         from .assemble.guard import poor_reasons
 
-        for why in poor_reasons(m):
+        for why in (completion_reasons(m["completion"], m.get("scan_to_fit")) if m.get("completion")
+                    else poor_reasons(m)):
             console.print(f"poor: {why}", highlight=False)
+    done = m.get("completion")
+    if done:  # a one-sided capture completed by one primitive (csgfit.api._completed)
+        console.print(f"one-sided capture completed as a {done['kind']} explaining {100 * done['explained']:.0f} % "
+                      f"of the points; assumed: {'; '.join(done['assumptions']) or 'nothing'}", highlight=False)
     tries = m.get("attempts") or []
     if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
         kept = next((t for t in tries if t.get("kept")), tries[0])

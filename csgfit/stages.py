@@ -228,18 +228,21 @@ class Chain:
     output: OutputConfig
 
     def run(self, scan: ScanInput, *, seed: int = 0, progress: Callable | None = None, start: int = 0,
-            label: str = "") -> ChainResult:
+            stop: int | None = None, label: str = "") -> ChainResult:
         """Run every stage, timing each; ``progress(section, key, index, total, seconds)`` is called with
         ``seconds=None`` before a stage and with its duration after it.
 
         ``start``: run from that stage on, ``scan`` being what the stage before it returned (a re-run of the later
-        stages with another seed); ``label`` is appended to the key shown to ``progress``."""
+        stages with another seed); ``stop``: stop before that stage (what the stage before it returned is the
+        output); ``label`` is appended to the key shown to ``progress``."""
         data: Any = scan
         timings: dict = {}
         t0 = time.perf_counter()
         for i, (section, key, fn, settings) in enumerate(self.steps):
             if i < start:
                 continue
+            if stop is not None and i >= stop:
+                break
             key = f"{key}{label}"
             if progress is not None:
                 progress(section, key, i, len(self.steps), None)

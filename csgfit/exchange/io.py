@@ -10,7 +10,9 @@ naming the file, the line or byte count, and what was expected.
 
 Formats: ``.ply`` (ascii, binary little / big endian; ``nx ny nz`` normals), ``.pcd`` (ascii,
 binary, binary_compressed; ``normal_x ...`` normals), ``.xyz`` (x y z), ``.xyzn``
-(x y z nx ny nz), ``.pts`` (optional point-count line, x y z ...), ``.npy`` ((N, 3) or (N, 6)).
+(x y z nx ny nz), ``.pts`` (optional point-count line, x y z ...), ``.npy`` ((N, 3) or (N, 6)); read only:
+``.e57``, ``.las`` / ``.laz`` and scanned meshes (``.stl``, ``.obj``, ``.off``, ``.glb``, a ``.ply`` with faces),
+:mod:`csgfit.exchange.scanner_formats`. Colour, intensity and other columns are read and ignored.
 """
 from __future__ import annotations
 
@@ -27,9 +29,15 @@ from .._atomic import atomic_write, check_output_path
 from ..exceptions import EmptyCloudError, InputFileError, InvalidCloudError, OutputError, ParameterError
 from .validation import check_points_shape
 
-__all__ = ["Cloud", "read_cloud", "write_cloud", "SUPPORTED_EXTENSIONS"]
+__all__ = ["Cloud", "read_cloud", "write_cloud", "SUPPORTED_EXTENSIONS", "READ_EXTENSIONS"]
 
+#: Formats of scanner software and scanned meshes (:mod:`csgfit.exchange.scanner_formats`): extension -> reader.
+_SCANNER_READERS = {".e57": "read_e57", ".las": "read_las", ".laz": "read_las", ".stl": "read_mesh_samples",
+                    ".obj": "read_mesh_samples", ".off": "read_mesh_samples", ".glb": "read_mesh_samples"}
+#: Point files read and written here.
 SUPPORTED_EXTENSIONS: tuple[str, ...] = (".ply", ".pcd", ".xyz", ".xyzn", ".pts", ".npy")
+#: Everything :func:`read_cloud` reads.
+READ_EXTENSIONS: tuple[str, ...] = (*SUPPORTED_EXTENSIONS, *_SCANNER_READERS)
 #: A PLY or PCD header must end within this many bytes.
 MAX_HEADER_BYTES = 1 << 20
 
@@ -189,19 +197,21 @@ def _read_file(path: Path, source: str) -> Cloud:
         raise InputFileError(f"input file {shown} does not exist")
     if path.is_dir():
         raise InputFileError(f"input {shown} is a directory; expected a point-cloud file")
-    if ext not in SUPPORTED_EXTENSIONS:
+    if ext not in READ_EXTENSIONS:
         raise InputFileError(f"{shown} has unsupported extension {ext or '(none)'!r}; "
-                             f"expected one of {', '.join(SUPPORTED_EXTENSIONS)}")
+                             f"expected one of {', '.join(READ_EXTENSIONS)}")
     try:
         with open(path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
             if size == 0:
                 raise EmptyCloudError(f"input file {shown} is empty (0 bytes); expected a point cloud")
+            if ext in _SCANNER_READERS:
+                return Cloud(*_scanner_reader(ext)(path, shown), source=source)
             if ext == ".npy":
                 return _read_npy(f, size, shown, source)
             head = f.read(MAX_HEADER_BYTES)
             if ext == ".ply":
-                return _read_ply(f, head, size, shown, source)
+                return _read_ply(f, head, size, shown, source, path=path)
             if ext == ".pcd":
                 return _read_pcd(path, f, head, size, shown, source)
             text = (head + f.read()).decode("latin-1")
@@ -345,12 +355,24 @@ class _PlyElement:
     props: list[tuple[str, str | None]]  # (name, numpy code), code None for list properties
 
 
-def _read_ply(f, head: bytes, size: int, shown: str, source: str) -> Cloud:
+def _scanner_reader(ext: str):
+    from . import scanner_formats
+
+    return getattr(scanner_formats, _SCANNER_READERS[ext])
+
+
+def _read_ply(f, head: bytes, size: int, shown: str, source: str, *, path: Path | None = None) -> Cloud:
     _check_magic(head, (b"ply\n", b"ply\r\n"), "PLY", shown)
     order, elements, data_start = _parse_ply_header(head, size, shown)
     vertex = next((e for e in elements if e.name == "vertex"), None)
     if vertex is None:
         raise InputFileError(f"{shown} has no 'element vertex' in its header; expected a point cloud")
+    face = next((e for e in elements if e.name == "face"), None)
+    if path is not None and face is not None and vertex.count > 0 and face.count >= max(1, vertex.count // 2) \
+            and not {"nx", "ny", "nz"} <= {n for n, _ in vertex.props}:
+        # a triangle mesh (a scanned mesh has about twice as many faces as vertices), not a cloud with a stray
+        # face: its surface is sampled, as for .stl / .obj
+        return Cloud(*_scanner_reader(".stl")(path, shown), source=source)
     if vertex.count == 0:
         raise EmptyCloudError(f"{shown} declares 'element vertex 0'; expected at least one point")
     if size <= data_start:

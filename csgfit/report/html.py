@@ -57,6 +57,9 @@ _METRIC_NOTES = {
     "retried": "the first assembly was rejected and the tree assembled again",
     "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict; the returned one is kept",
     "verdict": "good, partial, poor or fallback",
+    "completion": "a one-sided capture completed as one primitive: its kind, the share of points it explains, "
+                  "its tolerance, what it assumes of the unseen side, the verdict of the tree it replaced",
+    "notes": "what a stage went on without, and why",
     "snaps": "design-intent snaps kept",
     "design_intent": "every design-intent snap with its cost (- when snapping is off)",
 }
@@ -177,6 +180,7 @@ def _solid(prim) -> str | None:
 
 
 def _verdict(metrics: dict, warnings: list[str]) -> str:
+    from ..assemble.completion import completion_reasons
     from ..assemble.guard import GOOD_COVERAGE, GOOD_SCAN_DISTANCE, poor_reasons
 
     fallback = metrics.get("fallback")
@@ -187,13 +191,21 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     limits = f"coverage {cov_s} (good from {GOOD_COVERAGE}), mean scan-to-fit distance {dist_s} of the diagonal " \
              f"(good up to {100 * GOOD_SCAN_DISTANCE:g} %)"
     why = f"the result is a stand-in ({fallback}), not a fitted tree; {limits}" if verdict == "fallback" else limits
-    reasons = poor_reasons(metrics) if verdict == "poor" else []
+    done = metrics.get("completion")
+    reasons = [] if verdict != "poor" else (completion_reasons(done, dist) if done else poor_reasons(metrics))
     if reasons:
         why = "; ".join(reasons)
-    if verdict == "partial":
+    if done and verdict == "partial":
+        why = (f"a one-sided capture completed as one {done.get('kind')}, which explains "
+               f"{100 * done.get('explained', 0.0):.0f} % of the points; assumed: "
+               f"{'; '.join(done.get('assumptions') or ()) or 'nothing'}")
+    elif verdict == "partial":
         why = (f"only {metrics.get('seen', 0.0):.0%} of the fitted surface faces a direction the scan saw: the rest "
                f"was closed without data (check which side is solid); {limits}")
     notes = list(warnings)
+    if done and verdict != "partial":
+        notes.append(f"a one-sided capture completed as one {done.get('kind')}; assumed: "
+                     f"{'; '.join(done.get('assumptions') or ()) or 'nothing'}")
     if metrics.get("retried") and not fallback:
         notes.append("the first assembly was rejected; this tree was assembled again without the free clusters' "
                      "supershapes")

@@ -254,7 +254,7 @@ def test_solid_that_disagrees_with_its_mesh_is_replaced_by_the_mesh_solid(tmp_pa
 
 
 def test_invalid_bspline_falls_back_to_faceted(monkeypatch):
-    from csgfit import step
+    from csgfit.exchange import step
 
     def fail(prim, n_theta, n_phi):
         raise OutputError("OpenCASCADE built an invalid solid")

@@ -70,7 +70,7 @@ BAD_FILES = [
      ["no z coordinate"]),
     ("no-vertex-element", "scan.ply", b"ply\nformat ascii 1.0\nelement face 0\nend_header\n", InputFileError,
      ["element vertex"]),
-    ("unknown-extension", "scan.obj", b"v 0 0 0\n", InputFileError, ["'.obj'", ".ply", ".pcd", ".npy"]),
+    ("unknown-extension", "scan.dxf", b"0\nSECTION\n", InputFileError, ["'.dxf'", ".ply", ".pcd", ".npy", ".e57", ".las"]),
     ("no-extension", "scan", b"1 2 3\n", InputFileError, ["unsupported extension", "(none)"]),
     ("missing-file", "missing.ply", None, InputFileError, ["missing.ply", "does not exist"]),
     ("truncated-pcd", "scan.pcd", pcd_bytes(50, F32[:100]), InputFileError, ["truncated", "600", "100"]),

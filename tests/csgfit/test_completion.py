@@ -1,0 +1,96 @@
+"""csgfit.assemble.completion and the pipeline on one-sided captures: half a can is a whole cylinder, two or three
+faces of a box are the box, the plane it stands on is taken away and closes its bottom."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from csgfit.assemble.completion import complete, object_points, one_sidedness
+from csgfit.segmentation import segment
+from csgfit.synthetic.depth_camera import depth_camera_preset, depth_capture
+
+CAPTURES = Path(__file__).resolve().parents[3] / "shared" / "captures"
+CAN = trimesh.creation.cylinder(radius=0.035, height=0.12, sections=96)
+BOX = trimesh.creation.box(extents=[0.16, 0.07, 0.22])
+
+
+def _capture(mesh, seed=0, **kw):
+    cfg = depth_camera_preset("depth_camera", size=float(np.linalg.norm(mesh.extents)), range_m=0.6, **kw)
+    return depth_capture(mesh, cfg, seed=seed)
+
+
+def test_one_sidedness_tells_a_view_from_a_closed_surface():
+    pts, faces = trimesh.sample.sample_surface(trimesh.creation.icosphere(4), 20000, seed=0)
+    n = trimesh.creation.icosphere(4).face_normals[faces]
+    assert one_sidedness(n) < 0.05
+    assert 0.4 < one_sidedness(n[pts[:, 2] > 0]) < 0.6  # a hemisphere: mean normal 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_seen_can_is_its_whole_cylinder(seed):
+    cap = _capture(CAN, seed=seed, support=False)
+    seg = segment(cap.points, None, seed=0)
+    assert one_sidedness(seg.normals) > 0.3
+    best = complete(seg)[0]
+    assert best.kind == "cylinder" and best.explained > 0.85
+    dims = best.primitive.dimensions()
+    assert dims["radius"] == pytest.approx(0.035 * cap.scale, rel=0.06)
+    assert dims["height"] == pytest.approx(0.12 * cap.scale, rel=0.08)
+    assert any("seen arc" in a for a in best.assumptions)
+
+
+def test_two_or_three_faces_are_the_box_and_the_floor_closes_it():
+    cap = _capture(BOX, seed=2, support=True)
+    seg = segment(cap.points, None, seed=0)
+    idx, support = object_points(seg)
+    assert support is not None and len(idx) < len(seg.points)  # the floor taken away
+    on_floor = np.abs(seg.points[idx] @ support[0] - support[1]) < 0.002
+    assert on_floor.mean() < 0.05
+    best = complete(seg)[0]
+    assert best.kind == "box" and best.explained > 0.85
+    d = best.primitive.dimensions()
+    got = np.sort([d["size_x"], d["size_y"], d["size_z"]])
+    np.testing.assert_allclose(got, np.sort(BOX.extents) * cap.scale, rtol=0.12)
+
+
+def test_the_pipeline_returns_the_completed_can_as_partial(tmp_path):
+    from csgfit import fit_primitives
+    from csgfit.csg.serialize import read_tree_json
+
+    cap = _capture(CAN, seed=3)
+    fit = fit_primitives(cap.points, seed=0, threads=1)
+    m = fit.metrics
+    assert m["n_prims"] <= 2 and m["verdict"] == "partial" and not m["fallback"]
+    main = max(fit.primitives, key=lambda p: float(np.prod(p.scale)))
+    assert main.kind == "cylinder"
+    assert m["completion"]["kind"] == "cylinder" and m["completion"]["assumptions"]
+    fit.save(tmp_path / "tree.json")  # schema-checked when written and read
+    saved = read_tree_json(tmp_path / "tree.json").metrics["completion"]
+    assert {k: saved[k] for k in ("kind", "assumptions", "verdict")} == \
+        {k: m["completion"][k] for k in ("kind", "assumptions", "verdict")}
+    assert saved["scan_to_fit"] == pytest.approx(m["completion"]["scan_to_fit"], rel=1e-8)
+
+
+def test_a_closed_scan_is_never_completed():
+    from csgfit import fit_primitives
+
+    fit = fit_primitives(Path(__file__).resolve().parents[2] / "examples" / "hex_nut.ply", seed=0, threads=1)
+    assert "completion" not in fit.metrics
+
+
+@pytest.mark.skipif(not CAPTURES.is_dir(), reason="the real captures are not beside the repository")
+@pytest.mark.parametrize("name, kind, most", [("pepper_can", "cylinder", 2), ("cheezit_box", "box", 2),
+                                              ("box_corner", "box", 2)])
+def test_real_captures(name, kind, most):
+    from csgfit import fit_primitives
+
+    fit = fit_primitives(CAPTURES / f"{name}.ply", seed=0, threads=2)
+    m = fit.metrics
+    main = max(fit.primitives, key=lambda p: float(np.prod(p.scale)))
+    assert m["n_prims"] <= most and main.kind == kind and not m["fallback"]
+    assert m["verdict"] == "partial"
+    # measured: scan -> fit 0.0081 / 0.0035 / 0.0068 of the diagonal (the hull's 0.011 / 0.006 / 0.014)
+    assert m["completion"]["scan_to_fit"] < {"pepper_can": 0.0095, "cheezit_box": 0.005, "box_corner": 0.008}[name]
