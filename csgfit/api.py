@@ -458,20 +458,19 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
     from .assemble.completion import completion_verdict
     from .assemble.guard import check_fit
     from .csg.evaluate import mesh_of
-    from .csg.tree import CSGTree
     from .stages import Assembled
 
     seg = out.segmentation
     P, N = seg.points, seg.normals
     res = output.mesh_resolution
-    tree = CSGTree.leaf(cand.primitive)
+    tree = cand.tree()
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     check = check_fit(P, mesh, seed=seed, hull_cd=hull_cd, normals=N, spacing=out.pre.spacing)
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
     info = {"kind": cand.kind, "explained": round(cand.explained, 4), "tolerance": cand.tol,
             "assumptions": list(cand.assumptions), "replaced": replaced,
             "scan_to_fit": cand.distance / diag, "verdict": completion_verdict(cand.explained, cand.distance / diag)}
-    metrics = {"fallback": False, "n_prims": 1, "completion": info, "cd_scan": chamfer_to_scan(mesh, P) / diag,
+    metrics = {"fallback": False, "n_prims": int(tree.n_primitives), "completion": info, "cd_scan": chamfer_to_scan(mesh, P) / diag,
                "label_error": None, "snaps": 0, "design_intent": None}
     return Assembled(out.pre, seg, (), BuildResult(tree, mesh, metrics, {})), check
 

@@ -32,7 +32,9 @@ MIN_EXPLAINED = 0.6
 #: (the unseen side is assumed, so never ``good``); below either it is ``poor``.
 PARTIAL_EXPLAINED = 0.75
 #: Share a completion must explain for the fit and assembly stages to be skipped (:func:`stands_alone`).
-ALONE_EXPLAINED = 0.93
+ALONE_EXPLAINED = 0.8
+#: Share of the object from which a detected surface must lie on the primitive too (a second face, a bore).
+ALONE_SEGMENT = 0.02
 PARTIAL_SCAN_DISTANCE = 0.01
 #: Largest |cos| between two face normals taken as perpendicular (10 degrees off).
 _PERPENDICULAR = float(np.sin(np.radians(10.0)))
@@ -56,6 +58,13 @@ class Completion:
     distance: float
     tol: float
     assumptions: tuple[str, ...]
+    bore: Primitive | None = None
+
+    def tree(self):
+        """The completion as a CSG tree: the primitive, minus its bore when it has one."""
+        from ..csg.tree import CSGTree
+
+        return CSGTree.leaf(self.primitive) if self.bore is None else CSGTree.difference(self.primitive, self.bore)
 
 
 def one_sidedness(normals: np.ndarray) -> float:
@@ -69,8 +78,8 @@ def one_sidedness(normals: np.ndarray) -> float:
 
 def stands_alone(c: Completion, seg: Segmentation) -> bool:
     """Whether the completion is the whole object: it explains :data:`ALONE_EXPLAINED` of the cloud, and every
-    detected surface holding 2 % of it lies mostly (80 %) on the primitive, so no second face, step or bore is
-    left out."""
+    detected surface holding :data:`ALONE_SEGMENT` of it lies mostly (80 %) on the primitive, so no second face,
+    step or bore is left out."""
     if c.explained < ALONE_EXPLAINED:
         return False
     idx, _ = object_points(seg)
@@ -78,7 +87,7 @@ def stands_alone(c: Completion, seg: Segmentation) -> bool:
     keep[idx] = True
     for s in seg.segments:
         mine = s.indices[keep[s.indices]]
-        if s.kind == "free" or len(mine) < 0.02 * len(idx) or _on_face_plane(c, s):
+        if s.kind == "free" or len(mine) < ALONE_SEGMENT * len(idx) or _on_face_plane(c, s):
             continue
         if np.mean(surface_distance(c.primitive, c.kind, seg.points[mine]) <= c.tol) < 0.8:
             return False
@@ -200,9 +209,28 @@ def complete(seg: Segmentation) -> list[Completion]:
     box = _box(seg, planes, pts, nrm)
     if box is not None:
         out.append(box)
+    rest = ~keep
     if support is not None:
         out = [_on_support(c, support, pts) for c in out]
-    return sorted(out, key=lambda c: (-c.explained, c.distance))
+        rest &= np.abs(seg.points @ support[0] - support[1]) > 2.0 * float(seg.eps)
+    done = []
+    for c in out:  # pieces the connectivity left out but the solid holds (a mug's inner wall past its rim) count
+        inner = np.flatnonzero(rest)
+        inner = inner[_inside(c, seg.points[inner])]
+        P, N = (pts, nrm) if not len(inner) else (np.vstack([pts, seg.points[inner]]),
+                                                  np.vstack([nrm, seg.normals[inner]]))
+        c = _scored(c.primitive, c.kind, P, c.tol, c.assumptions) if len(inner) else c
+        done.append(_with_bore(c, P, N) if c.kind == "cylinder" else c)
+    return sorted(done, key=lambda c: (-c.explained, c.distance))
+
+
+def _inside(c: Completion, points: np.ndarray) -> np.ndarray:
+    """Which points lie inside the completed primitive (or within its tolerance of it)."""
+    local = (np.asarray(points, dtype=np.float64) - c.primitive.translation) @ c.primitive.matrix
+    half = np.asarray(c.primitive.scale) + c.tol
+    if c.kind == "box":
+        return np.all(np.abs(local) <= half, axis=1)
+    return (np.hypot(local[:, 0], local[:, 1]) <= half[0]) & (np.abs(local[:, 2]) <= half[2])
 
 
 def _on_support(c: Completion, support, pts: np.ndarray) -> Completion:
@@ -445,6 +473,36 @@ def _align_frame(frame: np.ndarray, nrm: np.ndarray, max_deg: float = 25.0):
     return rot, axis, sign
 
 
-def _scored(prim: Primitive, kind: str, pts: np.ndarray, tol: float, assumptions: tuple) -> Completion:
+def _scored(prim: Primitive, kind: str, pts: np.ndarray, tol: float, assumptions: tuple,
+            bore: Primitive | None = None) -> Completion:
     d = surface_distance(prim, kind, pts)
-    return Completion(prim, kind, float(np.mean(d <= tol)), float(np.mean(d)), float(tol), tuple(assumptions))
+    if bore is not None:  # the surface of the cylinder minus its bore: the nearer of the two walls
+        d = np.minimum(d, surface_distance(bore, "cylinder", pts))
+    return Completion(prim, kind, float(np.mean(d <= tol)), float(np.mean(d)), float(tol), tuple(assumptions), bore)
+
+
+def _with_bore(c: Completion, pts: np.ndarray, nrm: np.ndarray) -> Completion:
+    """A cylinder with a coaxial bore open at one end (a mug, a cup, a tube) when enough of the points lie on an
+    inner wall: well inside the mantle, their normals radial. The bore's radius is their median distance from
+    the axis; it is open at the end the wall reaches nearer to and as deep as the wall is seen."""
+    prim, tol = c.primitive, c.tol
+    a, centre = prim.matrix[:, 2], prim.translation
+    r, h = float(prim.scale[0]), float(prim.scale[2])
+    d = pts - centre
+    t = d @ a
+    radial = d - np.outer(t, a)
+    rho = np.linalg.norm(radial, axis=1)
+    facing = np.einsum("ij,ij->i", nrm, radial) / np.maximum(rho, 1e-12)
+    # radial normals, either way: which way an inner wall's estimated normal points is a guess
+    wall = (rho < r - 3 * tol) & (rho > 0.2 * r) & (np.abs(t) <= h + tol) & (np.abs(facing) > 0.5)
+    if wall.sum() < 0.05 * len(pts):
+        return c
+    r_in = float(np.median(rho[wall]))
+    lo, hi = np.percentile(t[wall], [_TRIM, 100 - _TRIM])
+    if not (0.3 * r < r_in < r - 2 * tol) or hi - lo < 2 * tol:
+        return c
+    top = h - hi < lo + h  # open at the end the inner wall reaches nearer to
+    start, end = (lo, h + 2 * tol) if top else (-h - 2 * tol, hi)
+    bore = Primitive.cylinder(centre + a * (start + end) / 2, a, r_in, float(end - start), name="bore")
+    done = _scored(prim, c.kind, pts, tol, (*c.assumptions, "the bore's wall completed from its seen part"), bore)
+    return done if done.explained > c.explained else c
