@@ -162,9 +162,30 @@ def _regressor_speed(d: dict) -> list[list[str]]:
              f"previous weights {base:,.0f} (same rounds)" if base else "–"]]
 
 
+def _captures(d: dict) -> list[list[str]]:
+    s = d["summary"]
+    rows = []
+    real = s.get("real")
+    if real:
+        rows.append([f"{real['n']} real depth-camera captures (cans, boxes, a mug, a carton; one view, metres): "
+                     "compact and of the right kind / median scan-to-fit distance / median and max seconds",
+                     f"{real['compact_right_kind']} of {real['with_expectation']} / "
+                     f"{100 * real['scan_to_fit_median']:.2f} % / {real['seconds_median']:.1f}, "
+                     f"{real['seconds_max']:.1f} s",
+                     f"filtered hull scan-to-fit {100 * real['hull_scan_to_fit_median']:.2f} %"])
+    for g, label in (("shapes_1view", "simulated one-view captures of cans, boxes, mugs"),
+                     ("models_1view", "simulated one-view captures of InverseCSG models"),
+                     ("models_2view", "simulated two-view captures of InverseCSG models")):
+        x = s.get(g)
+        if x and "fit_cd_mean" in x:
+            rows.append([f"{x['n']} {label}: CD_norm / IoU", f"{cd(x['fit_cd_mean'])} / {f3(x['fit_iou_mean'])}",
+                         f"filtered hull {cd(x['hull_cd_mean'])} / {f3(x['hull_iou_mean'])}"])
+    return rows
+
+
 # result name -> its rows, in the table's order
 ROWS = {"external": _external, "scans": _scans, "scenes": _scenes, "supershape_parts": _supershape_parts,
-        "conditions": _conditions, "cad_export": _cad_export, "cli_speed": _cli_speed,
+        "captures": _captures, "conditions": _conditions, "cad_export": _cad_export, "cli_speed": _cli_speed,
         "table3_shipped": _table3_shipped, "table3": _table3, "regressor": _regressor,
         "regressor_speed": _regressor_speed}
 

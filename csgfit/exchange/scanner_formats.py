@@ -13,6 +13,8 @@ naming the file and what is wrong.
 """
 from __future__ import annotations
 
+import contextlib
+import importlib
 from pathlib import Path
 
 import numpy as np
@@ -27,25 +29,36 @@ MESH_EXTENSIONS = (".stl", ".obj", ".off", ".glb")
 MESH_SAMPLES = 100_000
 
 
+@contextlib.contextmanager
+def _reading(shown: str, what: str):
+    """Any failure of a format library inside the block as one clean error naming the file."""
+    try:
+        yield
+    except (InputFileError, EmptyCloudError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - libE57Format, laspy and trimesh raise their own types for bad files
+        raise InputFileError(f"{shown} is not a readable {what} ({_first_line(exc)})") from None
+
+
+def _library(name: str, shown: str, install: str):
+    try:
+        return importlib.import_module(name)
+    except ImportError:  # pragma: no cover - a dependency of the package
+        raise InputFileError(f"{shown}: reading it needs {name} (pip install {install})") from None
+
+
 def read_e57(path: Path, shown: str) -> tuple[np.ndarray, None]:
     """The points of every scan of an E57 file, in the file's frame. Shapes: -> (N, 3) float64"""
-    try:
-        import pye57
-    except ImportError:  # pragma: no cover - a dependency of the package
-        raise InputFileError(f"{shown}: reading E57 needs pye57 (pip install pye57)") from None
-    try:
+    pye57 = _library("pye57", shown, "pye57")
+    with _reading(shown, "E57 file"):
         e57 = pye57.E57(str(path))
         n_scans = int(e57.scan_count)
-    except Exception as exc:  # noqa: BLE001 - libE57Format raises its own exception types for any bad file
-        raise InputFileError(f"{shown} is not a readable E57 file ({_first_line(exc)})") from None
     if n_scans == 0:
         raise EmptyCloudError(f"{shown} holds no scans; expected at least one point cloud")
     parts = []
     for i in range(n_scans):
-        try:
+        with _reading(shown, f"E57 file (scan {i})"):
             scan = e57.read_scan(i, ignore_missing_fields=True, transform=True)
-        except Exception as exc:  # noqa: BLE001 - as above: a damaged scan is one clean error
-            raise InputFileError(f"{shown}: scan {i} cannot be read ({_first_line(exc)})") from None
         parts.append(_cartesian(scan, shown, i))
     pts = np.concatenate(parts) if parts else np.zeros((0, 3))
     if len(pts) == 0:
@@ -71,14 +84,9 @@ def _cartesian(scan: dict, shown: str, i: int) -> np.ndarray:
 
 def read_las(path: Path, shown: str) -> tuple[np.ndarray, None]:
     """The points of a LAS / LAZ file, scaled and offset as the header says. Shapes: -> (N, 3) float64"""
-    try:
-        import laspy
-    except ImportError:  # pragma: no cover - a dependency of the package
-        raise InputFileError(f"{shown}: reading LAS needs laspy (pip install laspy[lazrs])") from None
-    try:
+    laspy = _library("laspy", shown, "laspy[lazrs]")
+    with _reading(shown, "LAS/LAZ file"):
         las = laspy.read(str(path))
-    except Exception as exc:  # noqa: BLE001 - laspy and its LAZ backends raise many types for bad files
-        raise InputFileError(f"{shown} is not a readable LAS/LAZ file ({_first_line(exc)})") from None
     if len(las.points) == 0:
         raise EmptyCloudError(f"{shown} holds no points (its header says {las.header.point_count})")
     return np.stack([np.asarray(las.x, np.float64), np.asarray(las.y, np.float64),
@@ -89,10 +97,8 @@ def read_mesh_samples(path: Path, shown: str, *, n: int = MESH_SAMPLES, seed: in
     """Area-uniform samples of a scanned mesh and their faces' unit normals. Shapes: -> (n, 3), (n, 3)"""
     import trimesh
 
-    try:
+    with _reading(shown, "mesh"):
         mesh = trimesh.load(str(path), force="mesh", process=False)
-    except Exception as exc:  # noqa: BLE001 - trimesh's loaders raise many types for bad files
-        raise InputFileError(f"{shown} is not a readable mesh ({_first_line(exc)})") from None
     faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))))
     if len(faces) == 0 or not float(getattr(mesh, "area", 0.0)) > 0:
         raise EmptyCloudError(f"{shown} has no faces with area; expected a scanned mesh")
