@@ -395,7 +395,7 @@ def _box(seg: Segmentation, planes: list, pts: np.ndarray, nrm: np.ndarray) -> C
         on = np.flatnonzero(axis == k)
         if len(on) < min_pts:
             continue
-        sgn = 1.0 if sign[on].sum() >= 0 else -1.0  # the face's orientation: most of its normals agree
+        sgn = _outward(proj, axis, sign, on, k)
         layers = [lay for lay in _layers(proj[on, k] * sgn, gap) if len(lay) >= min_pts]
         if not layers:
             continue
@@ -426,6 +426,16 @@ def _box(seg: Segmentation, planes: list, pts: np.ndarray, nrm: np.ndarray) -> C
     if supports:
         why.append("the bottom closed by the surface the object stands on")
     return _scored(prim, "box", pts, tol, tuple(why))
+
+
+def _outward(proj: np.ndarray, axis: np.ndarray, sign: np.ndarray, on: np.ndarray, k: int) -> float:
+    """Which way the face of axis ``k`` looks out of the box: away from the points of the other faces, which
+    lie behind it (an estimated normal's sign on a one-sided capture is a guess; where the rest of the object
+    lies is not); by its normals' majority when no other face is seen."""
+    others = proj[(axis >= 0) & (axis != k), k]
+    if len(others) >= 10:
+        return 1.0 if float(np.median(proj[on, k])) >= float(np.median(others)) else -1.0
+    return 1.0 if sign[on].sum() >= 0 else -1.0
 
 
 def _surrounds(below: np.ndarray, face: np.ndarray, k: int) -> bool:
