@@ -65,8 +65,8 @@ def describe(prim, units: str = "") -> str:
     """One line saying what ``prim`` (a :class:`csgfit.csg.primitives.Primitive`) is, with its main dimensions."""
     u = f" {units}" if units else ""
 
-    def num(x: float) -> str:
-        return f"{x:.2f}" if abs(x) < 10 else f"{x:.1f}"
+    def num(x: float) -> str:  # three significant digits below 0.1 (a part measured in metres), else 0.01 / 0.1
+        return f"{x:.3g}" if 0 < abs(x) < 0.1 else (f"{x:.2f}" if abs(x) < 10 else f"{x:.1f}")
 
     dims = prim.dimensions()
     if prim.kind == "box":
