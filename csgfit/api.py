@@ -495,7 +495,8 @@ def _completed(chain, out, guarded, seed: int):
         if cand.explained < MIN_EXPLAINED:
             continue
         done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)
-        if not _sane(done, P) or (kept not in ("poor", "fallback") and c2.scan_to_fit >= check.scan_to_fit):
+        # a fitted tree is replaced only by a completion nearer the scan; the hull stand-in by any that explains it
+        if not _sane(done, P) or (kept != "fallback" and c2.scan_to_fit >= check.scan_to_fit):
             continue
         if best is None or c2.scan_to_fit < best[1].scan_to_fit:
             best = (done, c2)

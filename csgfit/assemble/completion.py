@@ -41,7 +41,7 @@ _PERPENDICULAR = float(np.sin(np.radians(10.0)))
 #: Share of the cloud a surface must hold to seed a candidate.
 _MIN_SHARE = 0.1
 #: Trimmed share of a candidate's support points at each end of an extent (stray points, remnants).
-_TRIM = 0.5
+_TRIM = 0.1
 
 
 @dataclass(frozen=True)
