@@ -488,18 +488,28 @@ def _completed(chain, out, guarded, seed: int):
     seg = out.segmentation
     if not output.check_against_scan or check is None or one_sidedness(seg.normals) < MIN_ONE_SIDED:
         return None
+    from .assemble.completion import object_points
+    from .geometry import surface_distance
+
     P = seg.points
     kept = _verdict_of(tree_out, check, output)
+    obj = P[object_points(seg)[0]]  # both judged on the object: the floor and a neighbour's remnant left out
+
+    def near(mesh) -> float:
+        return float(surface_distance(mesh, obj).mean()) if mesh is not None and len(mesh.faces) else np.inf
+
+    tree_d = near(tree_out.build.mesh)
     best = None
     for cand in complete(seg)[:2]:
         if cand.explained < MIN_EXPLAINED:
             continue
         done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)
+        d = near(done.build.mesh)
         # a fitted tree is replaced only by a completion nearer the scan; the hull stand-in by any that explains it
-        if not _sane(done, P) or (kept != "fallback" and c2.scan_to_fit >= check.scan_to_fit):
+        if not _sane(done, P) or (kept != "fallback" and d >= tree_d):
             continue
-        if best is None or c2.scan_to_fit < best[1].scan_to_fit:
-            best = (done, c2)
+        if best is None or d < best[2]:
+            best = (done, c2, d)
     if best is None:
         return None
     return best[0], best[1], False, []
