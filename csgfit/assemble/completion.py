@@ -494,7 +494,8 @@ def _scored(prim: Primitive, kind: str, pts: np.ndarray, tol: float, assumptions
 def _with_bore(c: Completion, pts: np.ndarray, nrm: np.ndarray) -> Completion:
     """A cylinder with a coaxial bore open at one end (a mug, a cup, a tube) when enough of the points lie on an
     inner wall: well inside the mantle, their normals radial. The bore's radius is their median distance from
-    the axis; it is open at the end the wall reaches nearer to and as deep as the wall is seen."""
+    the axis; it is open at the end the wall reaches nearer to, and its bottom is taken as thick as the wall (the
+    depth of a bore is hidden by its rim from any one view)."""
     prim, tol = c.primitive, c.tol
     a, centre = prim.matrix[:, 2], prim.translation
     r, h = float(prim.scale[0]), float(prim.scale[2])
@@ -512,7 +513,13 @@ def _with_bore(c: Completion, pts: np.ndarray, nrm: np.ndarray) -> Completion:
     if not (0.3 * r < r_in < r - 2 * tol) or hi - lo < 2 * tol:
         return c
     top = h - hi < lo + h  # open at the end the inner wall reaches nearer to
-    start, end = (lo, h + 2 * tol) if top else (-h - 2 * tol, hi)
+    # how deep the bore is cannot be seen past its rim: it is taken to reach a bottom as thick as the wall
+    floor = -h + (r - r_in) if top else h - (r - r_in)
+    start, end = (floor, h + 2 * tol) if top else (-h - 2 * tol, floor)
+    if end - start <= 2 * tol:
+        return c
     bore = Primitive.cylinder(centre + a * (start + end) / 2, a, r_in, float(end - start), name="bore")
-    done = _scored(prim, c.kind, pts, tol, (*c.assumptions, "the bore's wall completed from its seen part"), bore)
+    why = (f"a bore of radius {r_in:.4g} completed from its seen wall, its bottom taken as thick as the wall "
+           f"({r - r_in:.3g}; its depth is not seen past the rim)")
+    done = _scored(prim, c.kind, pts, tol, (*c.assumptions, why), bore)
     return done if done.explained > c.explained else c
