@@ -505,8 +505,9 @@ def _completed(chain, out, guarded, seed: int):
             continue
         done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)
         d = near(done.build.mesh)
-        # a fitted tree is replaced only by a completion nearer the scan; the hull stand-in by any that explains it
-        if not _sane(done, P) or (kept != "fallback" and d >= tree_d):
+        # a fitted tree is replaced only by a completion nearer the scan; the hull stand-in (near the scan by
+        # construction, but no part) by one that is not far worse: half as far again at most
+        if not _sane(done, P) or d >= (1.5 * tree_d if kept == "fallback" else tree_d):
             continue
         if best is None or d < best[2]:
             best = (done, c2, d)
