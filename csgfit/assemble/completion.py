@@ -33,8 +33,10 @@ MIN_EXPLAINED = 0.6
 PARTIAL_EXPLAINED = 0.75
 #: Share a completion must explain for the fit and assembly stages to be skipped (:func:`stands_alone`).
 ALONE_EXPLAINED = 0.8
-#: Share of the object from which a detected surface must lie on the primitive too (a second face, a bore).
+#: Share of the object from which a detected surface must lie on the primitive too (a second face, a bore),
+#: and from which a smaller one off the primitive (a hole's wall, a boss) is a feature it would leave out.
 ALONE_SEGMENT = 0.02
+ALONE_FEATURE = 0.003
 PARTIAL_SCAN_DISTANCE = 0.01
 #: Largest |cos| between two face normals taken as perpendicular (10 degrees off).
 _PERPENDICULAR = float(np.sin(np.radians(10.0)))
@@ -77,9 +79,9 @@ def one_sidedness(normals: np.ndarray) -> float:
 
 
 def stands_alone(c: Completion, seg: Segmentation) -> bool:
-    """Whether the completion is the whole object: it explains :data:`ALONE_EXPLAINED` of the cloud, and every
-    detected surface holding :data:`ALONE_SEGMENT` of it lies mostly (80 %) on the primitive, so no second face,
-    step or bore is left out."""
+    """Whether the completion is the whole object: it explains :data:`ALONE_EXPLAINED` of the cloud, every
+    detected surface holding :data:`ALONE_SEGMENT` of it lies mostly (80 %) on the primitive and no curved one
+    from :data:`ALONE_FEATURE` lies mostly off it, so no second face, step, bore or hole is left out."""
     if c.explained < ALONE_EXPLAINED:
         return False
     idx, _ = object_points(seg)
@@ -87,9 +89,14 @@ def stands_alone(c: Completion, seg: Segmentation) -> bool:
     keep[idx] = True
     for s in seg.segments:
         mine = s.indices[keep[s.indices]]
-        if s.kind == "free" or len(mine) < ALONE_SEGMENT * len(idx) or _on_face_plane(c, s):
+        large = len(mine) >= ALONE_SEGMENT * len(idx)
+        curved = s.kind in ("cylinder", "cone", "sphere", "torus")
+        if s.kind == "free" or _on_face_plane(c, s) or not (large or (curved and len(mine) >= ALONE_FEATURE * len(idx))):
             continue
-        if np.mean(surface_distance(c.primitive, c.kind, seg.points[mine]) <= c.tol) < 0.8:
+        on = np.mean(surface_distance(c.primitive, c.kind, seg.points[mine]) <= c.tol)
+        # a large surface mostly on the primitive; a small curved one (a hole's wall, a boss) not mostly off it
+        # (small flat pieces off a one-view capture's faces are its smeared edges)
+        if on < (0.8 if large else 0.5):
             return False
     return True
 
