@@ -165,7 +165,7 @@ def fit_row(name: str, group: str, points: np.ndarray, out: Path, args, *, expec
     return row
 
 
-def statistics(real: list[Path], out: Path) -> list[dict]:
+def statistics(real: list[Path]) -> list[dict]:
     """capture_statistics of each real capture and of a simulated can / box of its size at its range."""
     import trimesh
 
@@ -241,7 +241,7 @@ def main() -> None:
             rows.append(fit_row(model, f"models_{v}view", cap.points, out / "models" / f"{model}_{v}", args, gt=gt,
                                 score_iou=bool(meta.get("score_iou", True))))
             _print(rows[-1])
-    stats_rows = statistics(real, out)
+    stats_rows = statistics(real)
     summary = _summary(rows)
     md = _markdown(rows, summary, stats_rows)
     print(md)

@@ -220,7 +220,8 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
     with thread_limit(threads, torch=False), collecting_notes() as notes:
         chain = build_chain(cfg)
         head = chain.run(ScanInput(points, normals), seed=seed, progress=progress, stop=2)
-        quick = _completed_at_once(chain, head, seed)
+        capture = _capture(chain, head.output.segmentation)
+        quick = _completed_at_once(chain, head, capture, seed)
         if quick is not None:  # one primitive is the whole capture: no fit, no assembly
             return chain, quick[0], (*quick[1], None, {}, ()), notes
         result = chain.run(head.output, seed=seed, progress=progress, start=2)
@@ -228,7 +229,7 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
                                              **result.timings})
         result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
         guarded = _guarded(chain, result.output, seed)
-        completed = _completed(chain, result.output, guarded, seed)
+        completed = _completed(chain, result.output, guarded, capture, seed)
         if completed is not None:  # one primitive completes the capture better: no other seeds to try
             best = (*completed, None, {}, result.output.fits)
         else:
@@ -424,22 +425,34 @@ def _guarded(chain, out, seed: int):
     return replace(out, build=build), hull_check, bool(out.fits), [f"the fitted tree {why}; returned the convex hull instead"]
 
 
-def _completed_at_once(chain, head, seed: int):
+def _capture(chain, seg):
+    """For a one-sided capture (:func:`csgfit.assemble.completion.one_sidedness`), its object points (indices and
+    support plane: :func:`csgfit.assemble.completion.object_points`) and its completions, best first; None for
+    any other cloud, or when the output section does not check against the scan. Computed once: both the
+    decision right after segmentation and the one after assembly read it."""
+    from .assemble.completion import MIN_ONE_SIDED, complete, object_points, one_sidedness
+
+    if not chain.output.check_against_scan or one_sidedness(seg.normals) < MIN_ONE_SIDED:
+        return None
+    obj = object_points(seg)
+    return obj, complete(seg, obj)
+
+
+def _completed_at_once(chain, head, capture, seed: int):
     """Right after segmentation: a one-sided capture that one completed primitive explains as a whole
     (:func:`csgfit.assemble.completion.stands_alone`) is that primitive, and the fit and assembly stages are not
     run. Returns (ChainResult, what :func:`_guarded` returns) or None."""
-    from .assemble.completion import MIN_ONE_SIDED, complete, one_sidedness, stands_alone
+    from .assemble.completion import stands_alone
     from .stages import ChainResult
 
-    out = head.output
-    seg = out.segmentation
-    if not chain.output.check_against_scan or one_sidedness(seg.normals) < MIN_ONE_SIDED:
+    if capture is None or not capture[1]:
         return None
-    for cand in complete(seg)[:1]:
-        if stands_alone(cand, seg):
-            done, check = _completion_tried(cand, out, chain.output, seed, None, "not fitted")
-            if _sane(done, seg.points):
-                return ChainResult(done, dict(head.timings)), (done, check, False, [])
+    (idx, _), cand = capture[0], capture[1][0]
+    out = head.output
+    if stands_alone(cand, out.segmentation, idx):
+        done, check = _completion_tried(cand, out, chain.output, seed, None, "not fitted")
+        if _sane(done, out.segmentation.points):
+            return ChainResult(done, dict(head.timings)), (done, check, False, [])
     return None
 
 
@@ -475,32 +488,30 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
     return Assembled(out.pre, seg, (), BuildResult(tree, mesh, metrics, {})), check
 
 
-def _completed(chain, out, guarded, seed: int):
-    """A one-sided capture (:func:`csgfit.assemble.completion.one_sidedness`) whose tree is poor, falls back, or
-    lies farther from the scan than one completed primitive (a cylinder from its seen arc, a box from two or
-    three seen faces: :func:`csgfit.assemble.completion.complete`) is that primitive, with what it assumes of the
-    unseen side in ``metrics["completion"]``; judged on the scan's side only (scan -> surface), since the
-    completed back is assumed, not measured. Returns what :func:`_guarded` returns, or None to keep the tree."""
-    from .assemble.completion import MIN_EXPLAINED, MIN_ONE_SIDED, complete, one_sidedness
-
-    tree_out, check = guarded[0], guarded[1]
-    output = chain.output
-    seg = out.segmentation
-    if not output.check_against_scan or check is None or one_sidedness(seg.normals) < MIN_ONE_SIDED:
-        return None
-    from .assemble.completion import object_points
+def _completed(chain, out, guarded, capture, seed: int):
+    """A one-sided capture (``capture``: :func:`_capture`) whose tree is poor, falls back, or lies farther from the
+    scan than one completed primitive (a cylinder from its seen arc, a box from two or three seen faces:
+    :func:`csgfit.assemble.completion.complete`) is that primitive, with what it assumes of the unseen side in
+    ``metrics["completion"]``; judged on the scan's side only (scan -> surface), since the completed back is
+    assumed, not measured. Returns what :func:`_guarded` returns, or None to keep the tree."""
+    from .assemble.completion import MIN_EXPLAINED
     from .geometry import surface_distance
 
-    P = seg.points
+    tree_out, check = guarded[0], guarded[1]
+    if capture is None or check is None:
+        return None
+    (idx, _), cands = capture
+    output = chain.output
+    P = out.segmentation.points
     kept = _verdict_of(tree_out, check, output)
-    obj = P[object_points(seg)[0]]  # both judged on the object: the floor and a neighbour's remnant left out
+    obj = P[idx]  # both judged on the object: the floor and a neighbour's remnant left out
 
     def near(mesh) -> float:
         return float(surface_distance(mesh, obj).mean()) if mesh is not None and len(mesh.faces) else np.inf
 
     tree_d = near(tree_out.build.mesh)
     best = None
-    for cand in complete(seg)[:2]:
+    for cand in cands[:2]:
         if cand.explained < MIN_EXPLAINED:
             continue
         done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)

@@ -21,7 +21,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .errors import CheckpointError
+from .errors import CheckpointError, first_line
 from .fileio import atomic_write
 
 __all__ = ["CheckpointError", "save_checkpoint", "read_checkpoint", "load_checkpoint", "checkpoint_meta",
@@ -116,14 +116,14 @@ def read_checkpoint(path: str | os.PathLike, *, require: Iterable[str] = MODEL_K
             arrays = {k: f.get_tensor(k) for k in f.keys()}
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(path, f"not a regpn checkpoint (not a readable safetensors file: "
-                                    f"{_first_line(exc)})") from None
+                                    f"{first_line(exc)})") from None
     if header.get("format") != _FORMAT or _TREE not in header:
         raise CheckpointError(path, "not a regpn checkpoint (a safetensors file without regpn's header)")
     try:
         ck = _decode(json.loads(header[_TREE]), arrays)
     except (ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(path, f"not a regpn checkpoint (damaged header: {type(exc).__name__}: "
-                                    f"{_first_line(exc)})") from None
+                                    f"{first_line(exc)})") from None
     if not isinstance(ck, dict):
         raise CheckpointError(path, f"not a regpn checkpoint (holds a {type(ck).__name__}, not a dict)")
     missing = [k for k in require if k not in ck]
@@ -176,8 +176,3 @@ def checkpoint_meta(ck: dict, path: str | os.PathLike) -> dict:
         except (OSError, ValueError) as exc:
             raise CheckpointError(Path(path), f"unreadable metadata {meta_path.name} ({exc})") from None
     return meta or {}
-
-
-def _first_line(exc: BaseException) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[0][:200] if lines else type(exc).__name__

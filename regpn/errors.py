@@ -5,7 +5,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["CheckpointError", "TrainingInterrupted"]
+__all__ = ["CheckpointError", "TrainingInterrupted", "first_line"]
+
+
+def first_line(exc: BaseException, default: str | None = None) -> str:
+    """The first non-blank line of an exception's message (at most 200 characters), for one-line errors;
+    ``default`` (else the exception's type name) when it has none."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[0][:200] if lines else (default or type(exc).__name__)
 
 
 class CheckpointError(ValueError):

@@ -78,13 +78,14 @@ def one_sidedness(normals: np.ndarray) -> float:
     return float(np.linalg.norm(n.mean(axis=0)))
 
 
-def stands_alone(c: Completion, seg: Segmentation) -> bool:
+def stands_alone(c: Completion, seg: Segmentation, idx: np.ndarray | None = None) -> bool:
     """Whether the completion is the whole object: it explains :data:`ALONE_EXPLAINED` of the cloud, every
     detected surface holding :data:`ALONE_SEGMENT` of it lies mostly (80 %) on the primitive and no curved one
     from :data:`ALONE_FEATURE` lies mostly off it, so no second face, step, bore or hole is left out."""
     if c.explained < ALONE_EXPLAINED:
         return False
-    idx, _ = object_points(seg)
+    if idx is None:
+        idx, _ = object_points(seg)
     keep = np.zeros(len(seg.points), bool)
     keep[idx] = True
     for s in seg.segments:
@@ -194,14 +195,14 @@ def _support(seg: Segmentation, idx: np.ndarray):
     return None
 
 
-def complete(seg: Segmentation) -> list[Completion]:
+def complete(seg: Segmentation, obj: tuple | None = None) -> list[Completion]:
     """Cylinder and box completions of the capture's object (:func:`object_points`), best explained first; a
     plane the object stands on closes its bottom.
 
     The tolerance is the segmentation's inlier distance, widened to 2.5 robust standard deviations of the seed
     surface's own residuals (quantised, wavy depth spreads a face far beyond the noise of a patch).
     """
-    idx, support = object_points(seg)
+    idx, support = object_points(seg) if obj is None else obj
     pts = seg.points[idx]
     if len(pts) < 10:
         return []

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-from ..errors import CheckpointError
+from ..errors import CheckpointError, first_line
 from .base import SupershapeRegressor
 
 __all__ = ["MODELS", "register", "build_model", "list_models", "model_from_checkpoint"]
@@ -50,7 +50,6 @@ def model_from_checkpoint(ck: dict, path: str | os.PathLike) -> SupershapeRegres
         model = build_model(ck["model"], **ck["config"])
         model.load_state_dict(ck["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # unknown name, bad config, mismatched weights
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
         raise CheckpointError(path, f"{ck.get('model')!r} model cannot be built from it "
-                                    f"({type(exc).__name__}: {lines[0][:200] if lines else 'no message'})") from None
+                                    f"({type(exc).__name__}: {first_line(exc, 'no message')})") from None
     return model
