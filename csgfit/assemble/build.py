@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from pipelines.schema import defaults
 from regpn.threads import budget
 
+from ..budget import current as current_budget
 from ..csg.evaluate import is_solid
 from ..exceptions import CsgfitError
 from ..geometry import frame_from_axis, kdtree, raycasting_scene, sample_surface, surface_distance
@@ -31,7 +32,7 @@ from .candidates import (Candidate, dominant_frames, generate_candidates,
 from .holes import bore_joins, hole_wall, plane_holes
 from .labels import labelled_samples
 from .surfaces import CylinderSurface
-from .search import apply_sequence, search
+from .search import prefix_states, suffix_maps, apply_sequence, search
 
 __all__ = ["BuildConfig", "BuildResult", "build_tree", "tree_from_steps", "chamfer_to_scan", "hull_tree"]
 
@@ -184,7 +185,8 @@ def _search_candidates(cands, inside, samples, cfg: BuildConfig):
     res = search(inside, samples.inside, samples.weight, roles, penalty=penalty, beam=cfg.beam_width,
                  max_steps=cfg.max_primitives, intersection=cfg.intersection, min_gain=cfg.min_gain * surface_weight,
                  boxes=np.array([c.aabb() for c in cands]) if cands else None, split=cfg.split_components,
-                 groups=np.array([0 if getattr(c.primitive, "name", "") == "body" else -1 for c in cands], int))
+                 groups=np.array([0 if getattr(c.primitive, "name", "") == "body" else -1 for c in cands], int),
+                 stop=lambda: current_budget().expired("the assembly's tree search"))
     return res, penalty
 
 
@@ -403,9 +405,10 @@ def _checked_tree(steps, cands, P, inside, samples, penalty, cfg, seed):
     if steps and cfg.cd_trials > 0 and len(steps) > 1:
         base_err = float(np.sum(samples.weight[apply_sequence(inside, steps) != samples.inside]))
         cost = []
+        prefix, suffix = prefix_states(inside, steps), suffix_maps(inside, steps)  # a trial: one pass
         for i in range(1, len(steps)):
-            trial = steps[:i] + steps[i + 1:]
-            err = float(np.sum(samples.weight[apply_sequence(inside, trial) != samples.inside]))
+            f0, f1 = suffix[i + 1]
+            err = float(np.sum(samples.weight[np.where(prefix[i], f1, f0) != samples.inside]))
             if err - base_err < 3.0 * penalty:
                 cost.append((err, i))
         if cost:

@@ -11,6 +11,7 @@ candidates' overlap graph (Friedrich et al.): candidates that share no sample ca
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -18,8 +19,8 @@ from scipy.sparse.csgraph import connected_components
 
 from regpn.threads import thread_limit
 
-__all__ = ["SearchResult", "search", "merge_samples", "pack_columns", "apply_sequence", "overlap_components",
-           "box_components"]
+__all__ = ["SearchResult", "search", "merge_samples", "pack_columns", "apply_sequence", "prefix_states", "suffix_maps",
+           "overlap_components", "box_components"]
 
 OPS = ("union", "difference", "intersection")
 
@@ -38,7 +39,7 @@ class SearchResult:
 def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np.ndarray, *,
            penalty: float, beam: int = 3, max_steps: int = 48, intersection: bool = True,
            boxes: np.ndarray | None = None, split: bool = True, min_gain: float = 0.0,
-           groups: np.ndarray | None = None) -> SearchResult:
+           groups: np.ndarray | None = None, stop: Callable[[], bool] | None = None) -> SearchResult:
     """Find a low-objective sequence.
 
     ``groups`` (K,) int: candidates of one group >= 0 are alternatives (the variants of a part's body): a
@@ -50,6 +51,9 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
     ``boxes`` (K, 2, 3): world bounding boxes of the candidates; when given, the overlap graph links
     candidates whose boxes intersect (conservative and cheap), else candidates sharing a sample.
     ``split=False`` searches all candidates together.
+
+    ``stop``: asked between search steps (a fit's time budget, :mod:`csgfit.budget`); once it returns True the
+    search takes no further beam, insertion or reordering step and returns the best sequence it has (pruned).
 
     Shapes: inside (K, S) bool, labels (S,) bool, weight (S,), roles (K,) int (+1 solid, -1 cavity)
     -> SearchResult
@@ -71,7 +75,8 @@ def search(inside: np.ndarray, labels: np.ndarray, weight: np.ndarray, roles: np
             cols = rows.any(0) & active
             sub, sub_labels, sub_weight = merge_samples(rows[:, cols], labels[cols], weight[cols])
             res = _search_component(sub, sub_labels, sub_weight, roles[comp], penalty, beam, max_steps,
-                                    intersection, min_gain, groups=None if groups is None else groups[comp])
+                                    intersection, min_gain, groups=None if groups is None else groups[comp],
+                                    stop=stop)
             steps.extend((op, int(comp[k])) for op, k in res[0])
             err += res[1]
     # samples of components that stay empty still count when labelled inside (already in res[1])
@@ -176,7 +181,7 @@ def _blocked(steps, groups) -> set:
 
 
 def _search_component(C, labels, weight, roles, penalty, beam, max_steps, intersection, min_gain=0.0,
-                      patience=3, groups=None):
+                      patience=3, groups=None, stop=None):
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)
     err0 = float(np.sum(weight[labels]))
@@ -184,20 +189,23 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
     beam_set = [(err0, err0, (), np.zeros(C.shape[1], dtype=bool))]
     best = beam_set[0]
     stale = 0
-    for _ in range(max_steps):
+    halt = stop or (lambda: False)
+    for step in range(max_steps):
+        if step and halt():
+            break
         # every move may enter the beam, even a worsening one (a solid that only pays off once its
         # cavities are cut); the best state seen so far is the answer
         proposals = []
         for obj, err, steps, state in beam_set:
             used = _blocked(steps, groups)
             for op, k, gain in _best_moves(Cf, signed, state, roles, used, beam, bool(steps), intersection):
-                proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),)))
+                proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),), state))
         if not proposals:
             break
         proposals.sort(key=lambda p: (p[0], p[2]))
         nxt, seen = [], set()
-        for obj, err, steps in proposals:
-            state = _apply(C, steps)
+        for obj, err, steps, parent in proposals:
+            state = apply_sequence_step(parent, C, steps[-1])  # the parent's state and one more step
             key = state.tobytes()
             if key in seen:
                 continue
@@ -215,13 +223,15 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
     if not best[2]:
         return [], err0
     steps = _prune(C, labels, weight, list(best[2]), penalty)
-    steps = _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, groups=groups)
-    steps = _reorder(C, labels, weight, steps, penalty)
+    steps = _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, groups=groups,
+                     stop=halt)
+    steps = _reorder(C, labels, weight, steps, penalty, stop=halt)
     steps = _prune(C, labels, weight, steps, penalty)
     return steps, _error(C, labels, weight, steps)
 
 
-def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, rounds: int = 32, groups=None):
+def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersection, rounds: int = 32, groups=None,
+             stop=None):
     """Insert the best step at the best position (not only at the end) while that lowers the objective,
     pruning after each insertion.
 
@@ -231,28 +241,12 @@ def _improve(C, Cf, labels, weight, roles, steps, penalty, max_steps, intersecti
     """
     labels = np.asarray(labels, bool)
     for _ in range(rounds):
-        if not steps or len(steps) >= max_steps:
+        if not steps or len(steps) >= max_steps or (stop is not None and stop()):
             break
         final = _apply(C, steps)
         wrong = (final != labels).astype(np.float32)
         w = weight.astype(np.float32)
-        prefix = [np.zeros(C.shape[1], dtype=bool)]
-        for st in steps:
-            prefix.append(apply_sequence_step(prefix[-1], C, st))
-        f0 = np.zeros(C.shape[1], dtype=bool)  # suffix value for input 0 / 1, from the end backwards
-        f1 = np.ones(C.shape[1], dtype=bool)
-        suffix = [None] * (len(steps) + 1)
-        suffix[len(steps)] = (f0.copy(), f1.copy())
-        for j in range(len(steps) - 1, -1, -1):
-            op, k = steps[j]
-            c = C[k]
-            if op == "union":
-                f0 = np.where(c, f1, f0)
-            elif op == "difference":
-                f1 = np.where(c, f0, f1)
-            else:
-                f1 = np.where(c, f1, f0)
-            suffix[j] = (f0.copy(), f1.copy())
+        suffix = suffix_maps(C, steps)
         used = _blocked(steps, groups)
         best = (penalty, None)
         for j in range(len(steps) + 1):
@@ -330,42 +324,83 @@ def _valid(steps):
 
 
 def _prune(C, labels, weight, steps, penalty):
-    """Drop steps while the objective does not increase (latest steps tried first)."""
+    """Drop steps while the objective does not increase (latest steps tried first).
+
+    Each trial is scored from the sequence's prefix states and suffix maps (:func:`prefix_states`,
+    :func:`suffix_maps`): one pass over the samples per trial instead of a replay of the whole sequence, and the
+    same final membership, hence the same objective, as the replay."""
     cur = _objective(C, labels, weight, steps, penalty)
     changed = True
     while changed and len(steps) > 1:
         changed = False
+        prefix, suffix = prefix_states(C, steps), suffix_maps(C, steps)
         for i in reversed(range(len(steps))):
             trial = steps[:i] + steps[i + 1:]
             if not _valid(trial):
                 continue
-            obj = _objective(C, labels, weight, trial, penalty)
+            f0, f1 = suffix[i + 1]
+            final = np.where(prefix[i], f1, f0)
+            obj = float(np.sum(weight[final != labels])) + penalty * len(trial)
             if obj <= cur:
                 steps, cur, changed = trial, obj, True
                 break
     return steps
 
 
-def _reorder(C, labels, weight, steps, penalty, max_len: int = 24):
-    """Move single steps to other positions while the objective strictly drops."""
+def _reorder(C, labels, weight, steps, penalty, max_len: int = 24, stop=None):
+    """Move single steps to other positions while the objective strictly drops (until ``stop()`` says so).
+
+    The trials of one step are scored from the prefix states and suffix maps of the sequence without it: one
+    pass over the samples per trial (the same final membership as a replay of the trial sequence)."""
     if len(steps) > max_len:
         return steps
     cur = _objective(C, labels, weight, steps, penalty)
     improved = True
-    while improved:
+    while improved and not (stop is not None and stop()):
         improved = False
         for i in range(len(steps)):
             rest = steps[:i] + steps[i + 1:]
+            prefix, suffix = prefix_states(C, rest), suffix_maps(C, rest)
             for j in range(len(rest) + 1):
                 if j == i:
                     continue
                 trial = rest[:j] + [steps[i]] + rest[j:]
                 if not _valid(trial):
                     continue
-                obj = _objective(C, labels, weight, trial, penalty)
+                f0, f1 = suffix[j]
+                final = np.where(apply_sequence_step(prefix[j], C, steps[i]), f1, f0)
+                obj = float(np.sum(weight[final != labels])) + penalty * len(trial)
                 if obj < cur - 1e-9:
                     steps, cur, improved = trial, obj, True
                     break
             if improved:
                 break
     return steps
+
+
+def prefix_states(C, steps) -> list:
+    """The membership after each prefix of ``steps``: ``[empty, after step 0, ..., after all]`` (L + 1 states)."""
+    out = [np.zeros(C.shape[1], dtype=bool)]
+    for st in steps:
+        out.append(apply_sequence_step(out[-1], C, st))
+    return out
+
+
+def suffix_maps(C, steps) -> list:
+    """What each suffix of ``steps`` makes of a sample's membership bit: ``out[j] = (f0, f1)``, the result of
+    ``steps[j:]`` on a sample outside / inside before them (L + 1 pairs; ``out[L]`` is the identity)."""
+    f0 = np.zeros(C.shape[1], dtype=bool)
+    f1 = np.ones(C.shape[1], dtype=bool)
+    out = [None] * (len(steps) + 1)
+    out[len(steps)] = (f0, f1)
+    for j in range(len(steps) - 1, -1, -1):
+        op, k = steps[j]
+        c = C[k]
+        if op == "union":
+            f0 = np.where(c, f1, f0)
+        elif op == "difference":
+            f1 = np.where(c, f0, f1)
+        else:
+            f1 = np.where(c, f1, f0)
+        out[j] = (f0, f1)
+    return out
