@@ -38,13 +38,13 @@ from speed import STAGES, benchmark_scan  # noqa: E402
 COLUMNS = (*STAGES, "call")
 
 
-def profile_fit(scan: Path, *, threads: int, top: int, interval: float = 0.001) -> dict:
-    """pyinstrument profile of one fit (after a warm-up fit) in this process."""
+def profile_fit(scan: Path, *, threads: int, top: int, interval: float = 0.001, warm_up: Path | None = None) -> dict:
+    """pyinstrument profile of one fit (after a warm-up fit of ``warm_up``, default the same scan) in this process."""
     from pyinstrument import Profiler
 
     from csgfit import fit_primitives
 
-    fit_primitives(scan, seed=0, threads=threads)  # warm-up: lazy imports, torch / open3d start-up
+    fit_primitives(warm_up or scan, seed=0, threads=threads)  # warm-up: lazy imports, open3d start-up
     profiler = Profiler(interval=interval)
     t0 = time.perf_counter()
     profiler.start()
@@ -143,7 +143,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="alternating runs per commit with --compare")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per subprocess")
     ap.add_argument("--no-profile", action="store_true", help="only the --compare timings")
+    ap.add_argument("--slowest", action="store_true",
+                    help="profile the slowest input of every setting of benchmarks/results/speed.json instead "
+                         "(writes profile_settings.txt / .json)")
     args = ap.parse_args()
+    if args.slowest:
+        return profile_slowest(threads=args.threads, top=args.top)
 
     with tempfile.TemporaryDirectory() as tmp:
         scene, scan = benchmark_scan(Path(tmp) / f"scan_{args.points}.ply", args.points, kind=args.kind)
@@ -173,6 +178,34 @@ def main() -> None:
                   f"same seed, same bytes across runs: {cmp['deterministic']}")
     path = write_result("profile_pipeline", doc)
     print(f"wrote {path}")
+
+
+def profile_slowest(*, threads: int, top: int) -> None:
+    """The slowest input of each setting of the committed speed result (benchmarks/speed.py), profiled as
+    :func:`profile_fit` does (warm-up on examples/flange.ply): the call trees, one section per setting, in
+    benchmarks/results/profile_settings.txt; the top functions and stage seconds in profile_settings.json."""
+    import speed
+
+    done = json.loads((RESULTS / "speed.json").read_text())
+    sections, doc = [], {"speed_commit": done["commit"], "settings": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for setting in done["config"]["settings"]:
+            rows = [r for r in done["rows"] if r["setting"] == setting and r["fit"]["status"] == "ok"]
+            if not rows:
+                continue
+            slow = max(rows, key=lambda r: r["fit"]["seconds"])
+            clouds = speed.inputs(setting, Path(tmp) / setting, done["config"]["every"])
+            cloud = next(path for name, path, _ in clouds if name == slow["name"])
+            prof = profile_fit(cloud, threads=threads, top=top, warm_up=REPO / "examples" / "flange.ply")
+            head = (f"## {setting}: {slow['name']} ({slow['points']:,d} points; {slow['fit']['seconds']:.2f} s in "
+                    f"the speed run, {prof['seconds']:.2f} s here in one process)")
+            print(head + "\n" + prof["tree_text"], flush=True)
+            sections.append(head + "\n\n" + prof.pop("tree_text"))
+            doc["settings"][setting] = {"input": slow["name"], "speed_seconds": slow["fit"]["seconds"], **prof}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "profile_settings.txt").write_text(relative_paths("\n\n".join(sections)))
+    path = write_result("profile_settings", doc)
+    print(f"wrote {path} and {RESULTS / 'profile_settings.txt'}")
 
 
 if __name__ == "__main__":

@@ -133,7 +133,7 @@ class CSGFit:
 
 
 def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: int | None = None,
-                   progress: Callable | None = None, **overrides) -> CSGFit:
+                   progress: Callable | None = None, time_budget: float | None = None, **overrides) -> CSGFit:
     """Fit a CSG tree of supershape primitives to a point cloud.
 
     Parameters
@@ -145,6 +145,10 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     seed : every random choice is seeded from it; the same seed gives a byte-identical tree.json.
     threads : limit the compute threads (BLAS / OpenMP / torch) during the call.
     progress : ``progress(section, key, index, total, seconds)``; ``seconds`` is None when a stage starts.
+    time_budget : seconds the call may take (None: the pipeline's ``output.time_budget``, 20 s by default; 0: no
+        limit). When they run out the best checked tree so far is returned, ``metrics["time_budget"]`` says what was
+        cut short and a :class:`~csgfit.exceptions.FitWarning` says so; a budget that does not run out changes
+        nothing (:mod:`csgfit.budget`).
     **overrides : pipeline values by dotted key, e.g. ``**{"assemble.size_penalty": 0.002}``, or with
         ``__`` instead of the dot (``assemble__size_penalty=0.002``).
 
@@ -159,32 +163,39 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     ConfigError
         Unknown pipeline or invalid override.
     ParameterError
-        Invalid ``seed`` or ``threads``.
+        Invalid ``seed``, ``threads`` or ``time_budget``.
     """
     import time
     import warnings
 
+    from .budget import fit_budget
     from .csg.serialize import InputSummary
     from .exchange.io import read_cloud
     from .exchange.validation import check_cloud
 
     t0 = time.perf_counter()
     _check_seed_and_threads(seed, threads)
+    if time_budget is not None:
+        overrides = {**overrides, "output.time_budget": _checked_budget(time_budget)}
     cfg = load_pipeline(pipeline, overrides)
-    c = read_cloud(cloud)
-    points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
-    origin = local_origin(points)
-    chain, result, best, notes = _run_chain(cfg, points - origin if origin.any() else points, normals, int(seed),
-                                            threads, progress)
-    out, check, retried, messages, attempts, extra, offered = best
-    for message in messages:  # the kept attempt's only
-        warnings.warn(message, FitWarning, stacklevel=2)
-    build = out.build
-    metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
+    with fit_budget(cfg.output.to_dict().get("time_budget")) as budget:
+        c = read_cloud(cloud)
+        points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
+        origin = local_origin(points)
+        chain, result, best, notes = _run_chain(cfg, points - origin if origin.any() else points, normals,
+                                                int(seed), threads, progress)
+        out, check, retried, messages, attempts, extra, offered = best
+        for message in messages:  # the kept attempt's only
+            warnings.warn(message, FitWarning, stacklevel=2)
+        build = out.build
+        metrics = _metrics(build, out.segmentation.points, chain.output, check, retried)
     if attempts:
         metrics["attempts"] = attempts
     if notes:  # what a stage went on without, and why, on any of the seeds tried
         metrics["notes"] = list(notes)
+    if budget.report() is not None:  # only when it ran out: else nothing of the clock reaches tree.json
+        metrics["time_budget"] = budget.report()
+        warnings.warn(budget.message(), FitWarning, stacklevel=2)
     metrics["body"] = _body_metrics(offered, build.tree)  # what was offered, also when not kept
     timings = dict(result.timings)
     for section, seconds in extra.items():  # the poor fit's other seeds, stage by stage
@@ -208,10 +219,19 @@ def _check_seed_and_threads(seed, threads) -> None:
         raise ParameterError(f"threads must be an integer >= 1, got {threads!r}")
 
 
+def _checked_budget(seconds) -> float:
+    """``time_budget`` as a float >= 0 (0: no limit); ParameterError otherwise (also for NaN, inf and bools)."""
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float, np.integer, np.floating)) or \
+            not np.isfinite(seconds) or seconds < 0:
+        raise ParameterError(f"time_budget must be a number of seconds >= 0 (0: no limit), got {seconds!r}")
+    return float(seconds)
+
+
 def _run_chain(cfg, points, normals, seed: int, threads, progress):
     """The pipeline's stages on the (local) points, guarded and retried with other seeds when poor
     (:func:`_guarded`, :func:`_best_of_seeds`), within ``threads``: (the chain, the first run's result, what
     :func:`_best_of_seeds` returns, the notes of every stage run)."""
+    from .budget import current as current_budget
     from .notes import collecting_notes
     from .stages import ChainResult, ScanInput, build_chain
 
@@ -224,16 +244,20 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
         quick = _completed_at_once(chain, head, capture, seed)
         if quick is not None:  # one primitive is the whole capture: no fit, no assembly
             return chain, quick[0], (*quick[1], None, {}, ()), notes
+        budget = current_budget()
+        t_try = budget.now()
         result = chain.run(head.output, seed=seed, progress=progress, start=2)
         result = ChainResult(result.output, {**{k: v for k, v in head.timings.items() if k != "total"},
                                              **result.timings})
         result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
         guarded = _guarded(chain, result.output, seed)
+        # what a retry would cost: this try's segmentation, fit, assembly and checks
+        try_seconds = budget.now() - t_try + head.timings.get("segmentation", 0.0)
         completed = _completed(chain, result.output, guarded, capture, seed)
         if completed is not None:  # one primitive completes the capture better: no other seeds to try
             best = (*completed, None, {}, result.output.fits)
         else:
-            best = _best_of_seeds(chain, result.output, guarded, seed, progress)
+            best = _best_of_seeds(chain, result.output, guarded, seed, progress, try_seconds)
     return chain, result, best, notes
 
 
@@ -298,8 +322,8 @@ def retry_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(attempt)]).generate_state(1)[0])
 
 
-def _best_of_seeds(chain, first, guarded, seed: int, progress):
-    """A fit whose verdict is poor or fallback runs segmentation, fit and assembly again with
+def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: float = 0.0):
+    """A fit whose verdict is poor or fallback runs segmentation, fit and assembly again with up to
     ``output.poor_retries`` other seeds (:func:`retry_seed`; the preprocessing does not depend on the seed), each
     through :func:`_guarded`; the one nearest the scan by the guard's seen-side distance ``cd_seen`` is kept, a
     fitted tree before the hull. RANSAC's draws decide which faces are found first, and on some parts that decides
@@ -307,9 +331,15 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress):
     cd_seen (0.0087 / 0.0072 / 0.0070 / 0.0022) ranks them as the ground truth does. Good and partial fits are
     returned as they are.
 
+    The retries stop at the first good or partial one; a retry starts only while the fit's time budget
+    (:mod:`csgfit.budget`) still holds a whole try (``try_seconds``: what the first try's segmentation, fit,
+    assembly and checks took); a retry whose segmentation equals an earlier try's (the same segments, of the same
+    kinds, over the same points) is not fitted and assembled again.
+
     Returns (Assembled, FitCheck, retried, warning messages, attempts, extra seconds per stage, the fits its
     fit stage offered); attempts: None, or one ``{"seed", "cd_seen", "verdict"}`` per try with ``"kept"`` on the
-    returned one."""
+    returned one (``{"seed", "same_as"}`` for a retry whose segmentation repeated the seed ``same_as``'s)."""
+    from .budget import current as current_budget
     from .stages import Preprocessed
 
     out, check, retried, messages = guarded
@@ -319,23 +349,45 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress):
     v = _verdict_of(out, check, output)
     if v not in ("poor", "fallback"):
         return (*guarded, None, {}, first.fits)
+    budget = current_budget()
     rank = lambda o, c: (bool(o.build.metrics.get("fallback")), c.fit_cd)  # noqa: E731
     attempts = [{"seed": seed, "cd_seen": check.fit_cd, "verdict": v}]
     best, best_i, offered = guarded, 0, first.fits
     extra: dict = {}
+    seen = [(seed, _segmentation_key(first.segmentation))]
     n, pre = int(output.poor_retries), Preprocessed(first.pre)
     for i in range(1, n + 1):
+        if not budget.fits(try_seconds, "the retries with other seeds"):
+            break
         s = retry_seed(seed, i)
-        res = chain.run(pre, seed=s, progress=progress, start=1, label=f", seed {s} ({i}/{n})")
+        label = f", seed {s} ({i}/{n})"
+        head = chain.run(pre, seed=s, progress=progress, start=1, stop=2, label=label)
+        key = _segmentation_key(head.output.segmentation)
+        same = next((s0 for s0, k0 in seen if k0 == key), None)
+        extra["segmentation"] = extra.get("segmentation", 0.0) + head.timings.get("segmentation", 0.0)
+        if same is not None:  # the same segments again: the same tree again
+            attempts.append({"seed": s, "same_as": same})
+            continue
+        seen.append((s, key))
+        res = chain.run(head.output, seed=s, progress=progress, start=2, label=label)
         for section, seconds in res.timings.items():
             if section != "total":
                 extra[section] = extra.get(section, 0.0) + seconds
         again = _guarded(chain, res.output, s)
-        attempts.append({"seed": s, "cd_seen": again[1].fit_cd, "verdict": _verdict_of(again[0], again[1], output)})
+        v2 = _verdict_of(again[0], again[1], output)
+        attempts.append({"seed": s, "cd_seen": again[1].fit_cd, "verdict": v2})
         if rank(again[0], again[1]) < rank(best[0], best[1]):
-            best, best_i, offered = again, i, res.output.fits
+            best, best_i, offered = again, len(attempts) - 1, res.output.fits
+        if v2 not in ("poor", "fallback"):  # a good or partial one: no further seeds
+            break
     attempts[best_i]["kept"] = True
     return (*best, attempts, extra, offered)
+
+
+def _segmentation_key(seg) -> tuple:
+    """What makes two segmentations the same for the later stages: each segment's kind and points."""
+    return tuple((s.kind, np.asarray(s.indices).tobytes()) for s in seg.segments) + (
+        np.asarray(seg.labels).tobytes(),)
 
 
 def _verdict_of(out, check, output) -> str:
@@ -382,6 +434,7 @@ def _guarded(chain, out, seed: int):
 
     from .assemble.build import chamfer_to_scan, hull_tree
     from .assemble.guard import MAX_EXTRA_FRAC, check_fit
+    from .budget import current as current_budget
     from .csg.evaluate import mesh_of
     from .stages import Fitted
 
@@ -399,15 +452,17 @@ def _guarded(chain, out, seed: int):
         return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
 
     extra_limit = max(MAX_EXTRA_FRAC, check.extra_limit)  # above the sampling floor (twice the spacing)
+    budget = current_budget()
     if not check.wild and check.extra > extra_limit and any(f.segment == -1 for f in out.fits) and \
-            any(p.name == "body" for p in out.build.tree.primitives()):
+            any(p.name == "body" for p in out.build.tree.primitives()) and \
+            not budget.expired("the assembly again without the free-form body"):
         # material where nothing was scanned, with a free-form body in the tree: the tree without the body
         again, check2 = reassembled(f for f in out.fits if f.segment != -1)
         if again is not None and check2.fit_cd < check.fit_cd:
             return again, check2, True, []
     if not check.wild:
         return out, check, False, []
-    if out.fits:
+    if out.fits and not budget.expired("the assembly again without the free clusters' shapes"):
         again, check2 = reassembled(())
         if again is not None:
             return again, check2, True, []

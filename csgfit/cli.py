@@ -190,11 +190,14 @@ def fit_command(
     snap: Optional[bool] = typer.Option(None, "--snap/--no-snap", help="design intent: parallel / coaxial axes, "
                                         "equal radii, dimensions on a grid, each only where it costs less than "
                                         "the scan's noise (default: the pipeline's assemble.snap, on)"),
+    time_budget: Optional[float] = typer.Option(None, "--time-budget", min=0.0, help="seconds the fit may take; "
+                                                "when they run out, the best checked tree so far (default: the "
+                                                "pipeline's output.time_budget, 20 s; 0: no limit)"),
 ) -> None:
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG / HTML report outputs)."""
     run = _run_of(ctx, verbose)
     _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
-                             strict, step, report, report_timings, snap=snap))
+                             strict, step, report, report_timings, snap=snap, time_budget=time_budget))
 
 
 @app.command("mesh")
@@ -349,7 +352,7 @@ def _invoke(args: list[str], run: _Run) -> int:
 # commands
 # ------------------------------------------------------------------------------------------------
 def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None,
-         report=None, report_timings=False, snap=None):
+         report=None, report_timings=False, snap=None, time_budget=None):
     """The ``fit`` command's body: check the outputs, fit, write every output, summarise."""
     from .exceptions import FallbackError, ParameterError
 
@@ -357,7 +360,8 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
         raise ParameterError("--report-timings needs --report")
     _check_outputs(output, mesh=mesh, scad=scad, png=png, step=step, report=report)
     t0 = time.perf_counter()
-    fit, notes = _fit_and_warn(scan, pipeline=pipeline, seed=seed, threads=threads, quiet=quiet, snap=snap)
+    fit, notes = _fit_and_warn(scan, pipeline=pipeline, seed=seed, threads=threads, quiet=quiet, snap=snap,
+                               time_budget=time_budget)
     writers = _writers(fit, scan, output, mesh=mesh, scad=scad, png=png, step=step, report=report,
                        notes=notes, report_timings=report_timings)
     _write_and_warn(run, writers)
@@ -401,7 +405,7 @@ def _check_extension(path: Path, what: str, extensions) -> None:
                           f"expected one of {', '.join(extensions)}")
 
 
-def _fit_and_warn(scan, *, pipeline, seed, threads, quiet, snap):
+def _fit_and_warn(scan, *, pipeline, seed, threads, quiet, snap, time_budget=None):
     """Fit the scan with a line per stage (unless ``quiet``); each distinct FitWarning is printed as one yellow
     line, any other warning goes back to Python's own handling. Returns (CSGFit, the FitWarning messages)."""
     import warnings
@@ -422,7 +426,7 @@ def _fit_and_warn(scan, *, pipeline, seed, threads, quiet, snap):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", FitWarning)
         fit = fit_primitives(str(scan), pipeline=pipeline, seed=seed, threads=threads, progress=progress,
-                             **({} if snap is None else {"assemble.snap": snap}))
+                             time_budget=time_budget, **({} if snap is None else {"assemble.snap": snap}))
     notes: list[str] = []
     for w in caught:  # anything else goes back to Python's own handling
         if not issubclass(w.category, FitWarning):
@@ -554,7 +558,12 @@ def _summary(fit, seconds, verbose):
     tries = m.get("attempts") or []
     if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
         kept = next((t for t in tries if t.get("kept")), tries[0])
-        console.print(f"the first fit was {tries[0]['verdict']}: {len(tries)} seeds tried, kept seed {kept['seed']} "
+        fitted = [t for t in tries if "same_as" not in t]
+        same = len(tries) - len(fitted)
+        others = (f"{len(tries) - 1} other seed{'s' if len(tries) != 2 else ''} tried"
+                  + (f" ({same} segmented as an earlier one: not fitted again)" if same else "")
+                  if len(tries) > 1 else "no other seed tried (the time budget held no whole try)")
+        console.print(f"the first fit was {tries[0]['verdict']}: {others}, kept seed {kept['seed']} "
                       f"(cd {_num(kept['cd_seen'])} against {_num(tries[0]['cd_seen'])})", highlight=False)
     if verbose:
         console.print("stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in fit.timings.items()))

@@ -30,12 +30,13 @@ _OUT = defaults("output")
 @dataclass(frozen=True)
 class OutputConfig:
     """The pipeline's ``output`` section: mesh grid per primitive, whether and how to check against the scan, how
-    many other seeds a poor fit is tried with."""
+    many other seeds a poor fit is tried with, the seconds a fit may take (:mod:`csgfit.budget`)."""
 
     mesh_resolution: tuple[int, int] = _OUT["mesh_resolution"]
     check_against_scan: bool = _OUT["check_against_scan"]
     coverage_frac: float = _OUT["coverage_frac"]
     poor_retries: int = _OUT["poor_retries"]
+    time_budget: float = _OUT["time_budget"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -294,13 +295,15 @@ def _assemble(data: Fitted, settings, output: OutputConfig, seed: int) -> Assemb
     from dataclasses import replace
 
     from .assemble import build_tree
+    from .budget import current as current_budget
 
     cfg = replace(settings, mesh_resolution=tuple(int(v) for v in output.mesh_resolution))
     free = [(f.result.primitive, f.result.stats, f.indices) for f in data.fits]
     seg = data.segmentation
     res = build_tree(seg.points, seg.normals, seg.segments, free=free, noise_sigma=data.pre.noise_sigma,
                      spacing=data.pre.spacing, config=cfg, seed=seed)
-    if cfg.snap:  # design intent (csgfit.assemble.snap): a step of the assembly, so the guard judges the snapped tree
+    if cfg.snap and not current_budget().expired("design-intent snapping"):
+        # design intent (csgfit.assemble.snap): a step of the assembly, so the guard judges the snapped tree
         from .assemble.snap import SnapConfig, snap_build
 
         res = snap_build(res, seg.points, noise_sigma=data.pre.noise_sigma, spacing=data.pre.spacing,

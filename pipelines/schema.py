@@ -178,8 +178,12 @@ OUTPUT: dict[str, Param] = {
     "check_against_scan": _bool(True, "measure the result against the scan (coverage, cd)"),
     "coverage_frac": _float(0.01, 1e-5, 0.5, "coverage threshold"),
     "poor_retries": _int(3, 0, 16, "a fit whose verdict is poor or fallback runs segmentation, fit and assembly "
-                         "again with this many other seeds (derived from the seed); the one nearest the scan "
-                         "(cd_seen) is returned; 0: never"),
+                         "again with this many other seeds (derived from the seed), while the time budget holds a whole "
+                         "try and until one is good; the one nearest the scan (cd_seen) is returned; 0: never"),
+    "time_budget": _float(20.0, 0.0, 86400.0, "seconds a fit may take (reading and checks included, the "
+                          "outputs' writing not): the retries start only while a whole try fits, the tree search "
+                          "stops at the end with the best tree so far; 0: no limit. A budget that does not run "
+                          "out changes nothing (same seed, same tree.json)"),
 }
 
 #: Sections in file order; each staged one maps stage keys to parameters.

@@ -35,3 +35,14 @@ def _torch_threads():
     except ImportError:  # pragma: no cover
         pass
     yield
+
+
+@pytest.fixture(autouse=True)
+def _budget_clock_frozen(monkeypatch):
+    """A fit's time budget (csgfit.budget) reads one clock; frozen here, so no test's result depends on how fast
+    the machine runs (a budget that does not run out changes nothing). tests/csgfit/test_budget.py gives the
+    budget clocks of its own."""
+    import csgfit.budget
+
+    monkeypatch.setattr(csgfit.budget, "clock", lambda: 0.0)
+    yield

@@ -55,7 +55,9 @@ _METRIC_NOTES = {
     "surface_unsupported": "share of that surface more than 1 % of the diagonal from every scan point",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",
     "retried": "the first assembly was rejected and the tree assembled again",
-    "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict; the returned one is kept",
+    "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict (same_as: segmented as that "
+                "seed's try, not fitted again); the returned one is kept",
+    "time_budget": "present when the fit's time budget ran out: its seconds and what was cut short",
     "verdict": "good, partial, poor or fallback",
     "completion": "a one-sided capture completed as one primitive: its kind, the share of points it explains, "
                   "its tolerance, what it assumes of the unseen side, the verdict of the tree it replaced",
@@ -212,7 +214,7 @@ def _verdict(metrics: dict, warnings: list[str]) -> str:
     tries = metrics.get("attempts") or []
     if tries:
         kept = next((t for t in tries if t.get("kept")), tries[0])
-        notes.append(f"the first fit was {tries[0].get('verdict')}; {len(tries)} seeds were tried and seed "
+        notes.append(f"the first fit was {tries[0].get('verdict')}; {len(tries)} seed(s) were tried and seed "
                      f"{kept.get('seed')} kept, the nearest to the scan")
     if metrics.get("valid") is False:
         notes.append("the result is not a valid solid (non-empty, watertight, manifold)")

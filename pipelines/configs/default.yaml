@@ -61,3 +61,4 @@ output:
   check_against_scan: true     # report coverage and cd of the result against the scan
   coverage_frac: 0.01          # a scan point is covered within 1 % of the diagonal
   poor_retries: 3              # a poor or fallback fit is tried again with 3 other seeds; the one nearest the scan wins
+  time_budget: 20              # seconds a fit may take; the best checked tree so far when they run out (0: no limit)

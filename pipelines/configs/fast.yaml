@@ -33,3 +33,4 @@ output:
   mesh_resolution: [64, 32]   # coarse meshes (still corner-aligned)
   check_against_scan: false
   poor_retries: 0             # no second tries: a quick look
+  time_budget: 10

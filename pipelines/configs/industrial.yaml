@@ -47,3 +47,4 @@ output:
   check_against_scan: true
   coverage_frac: 0.01
   poor_retries: 3
+  time_budget: 60

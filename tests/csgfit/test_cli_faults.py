@@ -145,7 +145,10 @@ def test_byte_identical_across_runs_and_threads(scan_file, tmp_path):
     outs = []
     for i, threads in enumerate(("1", "2", "2")):
         out = tmp_path / f"t{i}.json"
-        r = subprocess.run(CSGFIT + [str(scan_file), "-o", str(out), "-q", "--threads", threads], capture_output=True)
+        # --time-budget 0: a subprocess reads the real clock, and a budget that runs out on a loaded machine
+        # would make the runs differ by its speed
+        r = subprocess.run(CSGFIT + [str(scan_file), "-o", str(out), "-q", "--threads", threads, "--time-budget", "0"],
+                           capture_output=True)
         assert r.returncode == 0, r.stderr.decode()[-500:]
         outs.append(out.read_bytes())
     assert outs[0] == outs[1] == outs[2]
