@@ -57,6 +57,7 @@ MAX_RATIO = {"200k": 3.0}
 
 REFERENCE = r"""
 import sys
+import numpy as np
 import open3d as o3d
 path, target = sys.argv[1], int(sys.argv[2])
 pc = o3d.io.read_point_cloud(path)
