@@ -158,15 +158,41 @@ def overlap_components(inside: np.ndarray) -> list[np.ndarray]:
     return sorted(groups, key=lambda g: int(g[0]))
 
 
-def box_components(boxes: np.ndarray) -> list[np.ndarray]:
-    """Like :func:`overlap_components` from world bounding boxes. Shapes: (K, 2, 3) -> list of arrays"""
+def box_components(boxes: np.ndarray, block: int = 256) -> list[np.ndarray]:
+    """Like :func:`overlap_components` from world bounding boxes. Shapes: (K, 2, 3) -> list of arrays
+
+    Exact, without the K x K overlap matrix (quadratic in memory and, through its sparse copy, in time: 2.1 s
+    at 6,000 candidates): ``block`` boxes at a time, in the order of their lowest x, are compared with the boxes
+    whose x range meets theirs, the components of that block's overlaps are found on a small graph, and each of its boxes is linked to its local component's first box; the
+    components of those links are the overlap graph's (every overlap is seen by the block of one of its boxes)."""
     b = np.asarray(boxes, float)
-    if len(b) == 0:
+    K = len(b)
+    if K == 0:
         return []
     lo, hi = b[:, 0], b[:, 1]
-    G = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
-    n, lab = connected_components(csr_matrix(G), directed=False)
-    groups = [np.nonzero(lab == c)[0] for c in range(n)]
+    by_x = np.argsort(lo[:, 0], kind="stable")  # a sweep along x: a block meets only boxes that start before it ends
+    lo_x = lo[by_x, 0]
+    links_from, links_to = [], []
+    for s in range(0, K, block):
+        rows = by_x[s:s + block]
+        near = by_x[:np.searchsorted(lo_x, hi[rows, 0].max(), side="right")]
+        near = near[hi[near, 0] >= lo[rows, 0].min()]
+        ov = np.all((lo[rows, None, :] <= hi[None, near, :]) & (lo[None, near, :] <= hi[rows, None, :]), axis=2)
+        hit = ov.any(0)
+        cols = near[hit]
+        r, c = np.nonzero(ov[:, hit])
+        n = len(rows) + len(cols)  # nodes: the block's boxes, then the boxes they overlap
+        local = csr_matrix((np.ones(len(r), dtype=bool), (r, c + len(rows))), shape=(n, n))
+        _, lab = connected_components(local, directed=False)
+        nodes = np.r_[rows, cols]
+        first = np.empty(int(lab.max()) + 1, dtype=np.int64)
+        first[lab[::-1]] = nodes[::-1]  # each local component's first node
+        links_from.append(nodes)
+        links_to.append(first[lab])
+    f, t = np.concatenate(links_from), np.concatenate(links_to)
+    n, lab = connected_components(csr_matrix((np.ones(len(f), dtype=bool), (f, t)), shape=(K, K)), directed=False)
+    order = np.argsort(lab, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(lab[order])) + 1)
     return sorted(groups, key=lambda g: int(g[0]))
 
 

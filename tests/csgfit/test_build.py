@@ -252,3 +252,19 @@ def test_a_tree_that_cannot_be_evaluated_is_warned_and_its_pruning_trial_skipped
         assert len(notes) == 1 and "NotManifold" in notes[0]
     with pytest.raises(AttributeError):
         _quick_cd([("union", 0)], [_Unbuildable(AttributeError("a bug of ours"))], P, {}, 0)
+
+
+@pytest.mark.parametrize("seed,k,size", [(0, 1, 5.0), (1, 40, 3.0), (2, 700, 9.0), (3, 900, 40.0), (4, 600, 0.5)])
+def test_box_components_equal_the_dense_overlap_graph(seed, k, size):
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    lo = rng.uniform(0, 100, (k, 3))
+    boxes = np.stack([lo, lo + rng.uniform(0, size, (k, 3))], 1)
+    boxes[::50, 1] += 60.0  # a few long boxes that reach across many others
+    G = np.all((boxes[:, None, 0] <= boxes[None, :, 1]) & (boxes[None, :, 0] <= boxes[:, None, 1]), axis=2)
+    n, lab = connected_components(csr_matrix(G), directed=False)
+    dense = sorted([np.flatnonzero(lab == c) for c in range(n)], key=lambda g: int(g[0]))
+    got = box_components(boxes, block=64)
+    assert len(got) == len(dense) and all(np.array_equal(a, b) for a, b in zip(got, dense))
