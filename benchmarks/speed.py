@@ -177,7 +177,7 @@ def summarize(setting: str, rows: list[dict]) -> dict:
 def markdown(summary: list[dict], rows: list[dict], config: dict, commit: str) -> str:
     lines = ["# speed: `csgfit SCAN -o tree.json` end to end, beside an open3d reference on the same file", "",
              f"Commit {commit}; {config['threads']} threads; `python benchmarks/speed.py` "
-             f"(every {config['every']}th InverseCSG model). Seconds from the process start to its exit; the "
+             f"(InverseCSG models number 1, {1 + config['every']}, {1 + 2 * config['every']}, ... in name order). Seconds from the process start to its exit; the "
              "reference is open3d's read + voxel + normals + RANSAC planes + DBSCAN on the same file, in the same run.",
              "",
              "| setting | inputs | median s (goal) | max s | > 20 s | median reference s | median fit / reference "

@@ -183,9 +183,33 @@ def _captures(d: dict) -> list[list[str]]:
     return rows
 
 
+def _speed(d: dict) -> list[list[str]]:
+    by = {x["setting"]: x for x in d["summary"]}
+    labels = {"uniform": "uniform", "six_views": "six views", "from_above": "from above", "captures": "real captures"}
+    shown = [k for k in labels if k in by]
+    rows = []
+    if shown:
+        what = " / ".join(f"{labels[k]} ({by[k]['n']})" for k in shown if k != "captures")
+        if "captures" in by:
+            what += f"{', ' if what else ''}real depth-camera captures ({by['captures']['n']})"
+        rows.append([f"`csgfit SCAN -o tree.json` end to end ({d['config']['threads']} threads, start-up included) "
+                     f"on InverseCSG models {what}: median / max seconds",
+                     ", ".join(f"{by[k]['median_s']:.2f} / {by[k]['max_s']:.1f}" for k in shown),
+                     "open3d read + voxel + normals + RANSAC + DBSCAN on the same files, median: " +
+                     ", ".join(f"{by[k]['median_reference_s']:.2f}" for k in shown) + " s"])
+    big = [k for k in ("200k", "5M") if k in by]
+    if big:
+        rows.append(["the same on a flange part of " + " / ".join(
+                        "200,000" if k == "200k" else "5,000,000" for k in big) + " points: seconds, fit / reference",
+                     ", ".join(f"{by[k]['median_s']:.2f} s, {by[k]['median_ratio']:.1f} x" for k in big),
+                     "open3d reference " + ", ".join(f"{by[k]['median_reference_s']:.2f} s" for k in big)])
+    return rows
+
+
 # result name -> its rows, in the table's order
 ROWS = {"external": _external, "scans": _scans, "scenes": _scenes, "supershape_parts": _supershape_parts,
-        "captures": _captures, "conditions": _conditions, "cad_export": _cad_export, "cli_speed": _cli_speed,
+        "captures": _captures, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
+        "cli_speed": _cli_speed,
         "table3_shipped": _table3_shipped, "table3": _table3, "regressor": _regressor,
         "regressor_speed": _regressor_speed}
 

@@ -48,7 +48,7 @@ from ..csg.tree import CSGTree
 from ..exceptions import CsgfitError, OutputError, ParameterError
 from ..csg.primitives import Primitive, exact_kind
 
-__all__ = ["export_step", "tree_solid", "primitive_solid", "read_step", "solid_check", "SolidCheck",
+__all__ = ["export_step", "tree_solid", "primitive_solid", "read_step", "shape_mesh", "solid_check", "SolidCheck",
            "FREEFORM_METHODS", "STEP_EXTENSIONS"]
 
 #: File extensions export_step writes.
@@ -222,6 +222,47 @@ def read_step(path: str | os.PathLike):
             raise CsgfitError(f"OpenCASCADE could not read STEP file {os.fspath(path)!r}")
         reader.TransferRoots()
         return reader.OneShape()
+
+
+def shape_mesh(shape, deflection_frac: float = 1e-3, angle: float = 0.1):
+    """A triangle mesh of an OpenCASCADE shape (e.g. :func:`read_step`'s): ``BRepMesh_IncrementalMesh`` with a
+    linear deflection of ``deflection_frac`` x the shape's diagonal and an angular one of ``angle`` radians; each
+    face's triangles in the face's orientation, the shared edge vertices merged (a closed solid gives a watertight
+    mesh). Returns a ``trimesh.Trimesh`` in the shape's units."""
+    _require_occ()
+    import trimesh
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepMesh import BRepMesh_IncrementalMesh
+    from OCP.TopAbs import TopAbs_Orientation
+    from OCP.TopLoc import TopLoc_Location
+    from OCP.TopoDS import TopoDS
+
+    lo, hi = solid_check(shape).bbox
+    diag = float(np.linalg.norm(hi - lo))
+    if not np.isfinite(diag) or diag <= 0:
+        raise CsgfitError("the shape is empty: nothing to mesh")
+    BRepMesh_IncrementalMesh(shape, deflection_frac * diag, False, angle, True)
+    verts, faces, n = [], [], 0
+    for face in _sub_shapes(shape, "FACE"):
+        face = TopoDS.Face(face)
+        loc = TopLoc_Location()
+        tri = BRep_Tool.Triangulation_s(face, loc)
+        if tri is None:
+            continue
+        trsf = loc.Transformation()
+        V = np.array([tri.Node(i).Transformed(trsf).Coord() for i in range(1, tri.NbNodes() + 1)])
+        F = np.array([tri.Triangle(i).Get() for i in range(1, tri.NbTriangles() + 1)], dtype=np.int64) - 1
+        if face.Orientation() == TopAbs_Orientation.TopAbs_REVERSED:
+            F = F[:, ::-1]
+        verts.append(V)
+        faces.append(F + n)
+        n += len(V)
+    if not faces:
+        raise CsgfitError("OpenCASCADE gave no triangles for the shape")
+    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
+    mesh.merge_vertices(digits_vertex=int(np.ceil(-np.log10(1e-6 * diag))))
+    mesh.remove_unreferenced_vertices()
+    return mesh
 
 
 @dataclass(frozen=True)

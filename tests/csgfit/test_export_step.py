@@ -277,3 +277,17 @@ def test_cli_step_output_of_a_fit_is_one_valid_solid(tmp_path):
     assert check.ok and check.n_solids == 1
     assert main([str(example), "-o", str(tmp_path / "t2.json"), "--step", str(tmp_path / "part.stl"), "-q"]) == 5
     assert not (tmp_path / "t2.json").exists()
+
+
+def test_shape_mesh_of_a_step_file_is_watertight_with_the_solid_volume(tmp_path):
+    from csgfit.exchange.step import shape_mesh
+
+    tree = CSGTree.difference(Primitive.box([0, 0, 0], [40, 30, 10]),
+                              Primitive.cylinder([5, 0, 0], [0, 0, 1], 6.0, 30.0))
+    path = export_step(tree, tmp_path / "plate.step")
+    shape = read_step(path)
+    mesh = shape_mesh(shape)
+    exact = 40 * 30 * 10 - math.pi * 36 * 10
+    assert mesh.is_watertight and mesh.volume == pytest.approx(solid_check(shape).volume, rel=2e-3)
+    assert mesh.volume == pytest.approx(exact, rel=2e-3)
+    assert np.allclose(mesh.bounds, [[-20, -15, -5], [20, 15, 5]], atol=1e-6)
