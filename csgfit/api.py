@@ -233,7 +233,7 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
     :func:`_best_of_seeds` returns, the notes of every stage run)."""
     from .budget import current as current_budget
     from .notes import collecting_notes
-    from .stages import ChainResult, ScanInput, build_chain
+    from .stages import ChainResult, Preprocessed, ScanInput, build_chain
 
     # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
     # torch regressor of a user's checkpoint holds its forward pass to one thread itself
@@ -241,24 +241,113 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
         chain = build_chain(cfg)
         head = chain.run(ScanInput(points, normals), seed=seed, progress=progress, stop=2)
         capture = _capture(chain, head.output.segmentation)
+        if capture is not None and not _from_camera(head.output.segmentation, capture[0]):
+            capture = (capture[0][0], None), capture[1]  # a plane under it, but no camera over that plane
+        if capture is not None and _seen_from_origin(head.output.segmentation, capture[0]):
+            # a capture in its camera's frame whose object faces away from the camera here and there: its
+            # normals oriented towards the camera and trusted (no ray-parity vote, which an open view misleads)
+            pre = head.output.pre
+            P = pre.points
+            facing = np.where(np.sum(pre.normals * -P, axis=1) < 0.0, -1.0, 1.0)[:, None]
+            pre = replace(pre, normals=pre.normals * facing, normals_estimated=False)
+            head = chain.run(Preprocessed(pre), seed=seed, progress=progress, start=1, stop=2)
+            capture = _capture(chain, head.output.segmentation)
         quick = _completed_at_once(chain, head, capture, seed)
         if quick is not None:  # one primitive is the whole capture: no fit, no assembly
             return chain, quick[0], (*quick[1], None, {}, ()), notes
         budget = current_budget()
         t_try = budget.now()
-        result = chain.run(head.output, seed=seed, progress=progress, start=2)
+        on_object = capture[0] if capture is not None and capture[0][1] is not None else None
+        result = _fit_and_assemble(chain, head.output, seed, progress, on_object)
         result = ChainResult(result.output, {**{k: v for k, v in head.timings.items() if k != "total"},
                                              **result.timings})
         result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
         guarded = _guarded(chain, result.output, seed)
         # what a retry would cost: this try's segmentation, fit, assembly and checks
         try_seconds = budget.now() - t_try + head.timings.get("segmentation", 0.0)
-        completed = _completed(chain, result.output, guarded, capture, seed)
+        completed = _completed(chain, result.output, guarded, capture, seed,
+                               head.output.segmentation.points[capture[0][0]] if capture is not None else None)
         if completed is not None:  # one primitive completes the capture better: no other seeds to try
             best = (*completed, None, {}, result.output.fits)
         else:
-            best = _best_of_seeds(chain, result.output, guarded, seed, progress, try_seconds)
+            best = _best_of_seeds(chain, result.output, guarded, seed, progress, try_seconds,
+                                  on_object=on_object is not None)
     return chain, result, best, notes
+
+
+#: A capture's object whose normals face its camera (the origin of the camera frame) less often than this has
+#: normals the orientation got wrong in places.
+MIN_FACING_CAMERA = 0.8
+
+
+def _from_camera(seg, obj) -> bool:
+    """Whether a one-sided capture with a support plane (``obj``: its object's indices and that plane) is in its
+    camera's frame, as a depth camera's clouds are: the origin (the camera) lies on the object's side of the plane
+    and at least a diagonal of the cloud away from it. Only then is the plane a floor to take away before the
+    fit (a plate with a large boss seen from above has the same geometry, but no camera at the origin)."""
+    idx, support = obj
+    if support is None or len(idx) < 10:
+        return False
+    P = seg.points
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    return -float(support[1]) > 0.0 and float(np.linalg.norm(P.mean(0))) >= diag
+
+
+def _seen_from_origin(seg, obj) -> bool:
+    """Whether a capture in its camera's frame (:func:`_from_camera`) has normals that face away from the
+    camera on part of its object: fewer than :data:`MIN_FACING_CAMERA` of the object's normals face the origin,
+    where a surface seen in one view faces the camera everywhere."""
+    idx, support = obj
+    if support is None or len(idx) < 10:
+        return False
+    P, N = seg.points[idx], seg.normals[idx]
+    return float(np.mean(np.sum(N * -P, axis=1) > 0.0)) < MIN_FACING_CAMERA
+
+
+def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, label: str = ""):
+    """The fit and assembly stages on a segmentation (a ChainResult). ``on_object``: for a one-sided capture that
+    stands on a plane, (the object's point indices, the support plane) of
+    :func:`csgfit.assemble.completion.object_points`: the stages then see the object's points alone
+    (:func:`csgfit.assemble.completion.without_support`: no floor, no neighbours' remnants) and the tree is cut at
+    the support plane (:func:`_clipped`), which closes the bottom the camera did not see."""
+    from .assemble.completion import without_support
+    from .stages import ChainResult, Segmented
+
+    if on_object is None:
+        return chain.run(segmented, seed=seed, progress=progress, start=2, label=label)
+    idx, support = on_object
+    seg = segmented.segmentation
+    data = Segmented(segmented.pre, without_support(seg, idx))
+    res = chain.run(data, seed=seed, progress=progress, start=2, label=label)
+    info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
+            "points_removed": int(len(seg.points) - len(idx)), "cut": False}
+    out = res.output
+    out = replace(out, build=replace(out.build, metrics={**out.build.metrics, "support_plane": info}))
+    return ChainResult(_clipped(out, chain.output), res.timings)
+
+
+def _clipped(out, output):
+    """An assembly of a capture's object (``metrics["support_plane"]``: :func:`_fit_and_assemble`) with its tree
+    cut at the support plane where it reaches below it; the hull stand-in and trees above the plane as they are."""
+    from .assemble.build import chamfer_to_scan
+    from .assemble.completion import clipped_at_support
+    from .csg.evaluate import mesh_of
+
+    m = out.build.metrics
+    info = m.get("support_plane")
+    if info is None or m.get("fallback"):
+        return out
+    P = out.segmentation.points
+    support = (np.asarray(info["normal"]), info["offset"])
+    tree, cut = clipped_at_support(out.build.tree, support, P, 2.0 * float(out.segmentation.eps))
+    if not cut:
+        return out
+    res = output.mesh_resolution
+    mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    metrics = {**m, "n_prims": int(tree.n_primitives), "cd_scan": chamfer_to_scan(mesh, P) / diag,
+               "support_plane": {**info, "cut": True}}
+    return replace(out, build=replace(out.build, tree=tree, mesh=mesh, metrics=metrics))
 
 
 def local_origin(points) -> np.ndarray:
@@ -314,6 +403,7 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "verdict": m["completion"]["verdict"] if m.get("completion") else verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
         **({"completion": m["completion"]} if m.get("completion") else {}),
+        **({"support_plane": m["support_plane"]} if m.get("support_plane") else {}),
     }
 
 
@@ -322,7 +412,7 @@ def retry_seed(seed: int, attempt: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(attempt)]).generate_state(1)[0])
 
 
-def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: float = 0.0):
+def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: float = 0.0, on_object: bool = False):
     """A fit whose verdict is poor or fallback runs segmentation, fit and assembly again with up to
     ``output.poor_retries`` other seeds (:func:`retry_seed`; the preprocessing does not depend on the seed), each
     through :func:`_guarded`; the one nearest the scan by the guard's seen-side distance ``cd_seen`` is kept, a
@@ -369,7 +459,13 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: floa
             attempts.append({"seed": s, "same_as": same})
             continue
         seen.append((s, key))
-        res = chain.run(head.output, seed=s, progress=progress, start=2, label=label)
+        obj = None
+        if on_object:  # a capture on a support plane: this segmentation's own object and plane
+            from .assemble.completion import object_points
+
+            obj = object_points(head.output.segmentation)
+            obj = obj if obj[1] is not None else None
+        res = _fit_and_assemble(chain, head.output, s, progress, obj, label)
         for section, seconds in res.timings.items():
             if section != "total":
                 extra[section] = extra.get(section, 0.0) + seconds
@@ -448,6 +544,10 @@ def _guarded(chain, out, seed: int):
         """The assembly again with only these fits, and its check; (None, None) when it fell back or is wild."""
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, tuple(fits)), settings, seed=seed, output=chain.output)
+        if out.build.metrics.get("support_plane"):  # a capture's object: cut at its support plane again
+            again = _clipped(replace(again, build=replace(again.build, metrics={
+                **again.build.metrics, "support_plane": {**out.build.metrics["support_plane"], "cut": False}})),
+                chain.output)
         check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd, normals=N, spacing=spacing)
         return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
 
@@ -543,7 +643,7 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
     return Assembled(out.pre, seg, (), BuildResult(tree, mesh, metrics, {})), check
 
 
-def _completed(chain, out, guarded, capture, seed: int):
+def _completed(chain, out, guarded, capture, seed: int, obj=None):
     """A one-sided capture (``capture``: :func:`_capture`) whose tree is poor, falls back, or lies farther from the
     scan than one completed primitive (a cylinder from its seen arc, a box from two or three seen faces:
     :func:`csgfit.assemble.completion.complete`) is that primitive, with what it assumes of the unseen side in
@@ -555,11 +655,12 @@ def _completed(chain, out, guarded, capture, seed: int):
     tree_out, check = guarded[0], guarded[1]
     if capture is None or check is None:
         return None
-    (idx, _), cands = capture
+    cands = capture[1]
     output = chain.output
     P = out.segmentation.points
     kept = _verdict_of(tree_out, check, output)
-    obj = P[idx]  # both judged on the object: the floor and a neighbour's remnant left out
+    # both judged on the object (``obj``, the capture's: the floor and a neighbour's remnant left out)
+    obj = P[capture[0][0]] if obj is None else obj
 
     def near(mesh) -> float:
         return float(surface_distance(mesh, obj).mean()) if mesh is not None and len(mesh.faces) else np.inf

@@ -531,3 +531,46 @@ def _with_bore(c: Completion, pts: np.ndarray, nrm: np.ndarray) -> Completion:
            f"({r - r_in:.3g}; its depth is not seen past the rim)")
     done = _scored(prim, c.kind, pts, tol, (*c.assumptions, why), bore)
     return done if done.explained > c.explained else c
+
+
+def without_support(seg: Segmentation, idx: np.ndarray) -> Segmentation:
+    """The segmentation of the capture's object alone (``idx``: :func:`object_points`'s, the support plane and
+    the remnants left out): its points, normals, the segments with at least half of their points on it (their
+    indices into the new points), the labels to match. The fit and the assembly of a one-sided capture that
+    stands on a plane run on this, so the floor never becomes a slab of the tree."""
+    idx = np.sort(np.asarray(idx, dtype=np.int64))
+    new = np.full(len(seg.points), -1, dtype=np.int64)
+    new[idx] = np.arange(len(idx))
+    segs, labels = [], np.full(len(idx), -1, dtype=np.int64)
+    for s in seg.segments:
+        j = new[s.indices]
+        j = j[j >= 0]
+        if len(j) >= 10 and len(j) >= 0.5 * len(s.indices):
+            labels[j] = len(segs)
+            segs.append(replace(s, indices=j))
+    pre = seg.preprocessed
+    if pre is not None:
+        imap = np.asarray(pre.input_map)
+        pre = replace(pre, points=pre.points[idx], normals=pre.normals[idx], kept_index=pre.kept_index[idx],
+                      input_map=np.where(imap >= 0, new[np.maximum(imap, 0)], -1))
+    return replace(seg, segments=tuple(segs), labels=labels, points=seg.points[idx], normals=seg.normals[idx],
+                   preprocessed=pre)
+
+
+def clipped_at_support(tree, support, points: np.ndarray, tol: float):
+    """``tree`` cut at the plane the capture stands on (``support``: (unit normal towards the object, offset)):
+    intersected with a box whose bottom face is that plane, when the tree reaches more than ``tol`` below it;
+    else ``tree`` itself (None when nothing reaches below). Returns (tree, whether it was cut)."""
+    from ..csg.evaluate import mesh_of
+    from ..csg.tree import CSGTree
+    from ..geometry import frame_from_axis
+
+    n, off = np.asarray(support[0], dtype=np.float64), float(support[1])
+    mesh = mesh_of(tree, n_theta=32, n_phi=16)
+    if len(mesh.vertices) == 0 or float(np.min(np.asarray(mesh.vertices) @ n - off)) >= -tol:
+        return tree, False
+    P = np.asarray(points, dtype=np.float64)
+    size = 4.0 * float(np.linalg.norm(np.ptp(np.vstack([P, mesh.vertices]), axis=0)))
+    foot = P.mean(0) - (float(P.mean(0) @ n) - off) * n  # the object's centre dropped onto the plane
+    floor = Primitive.box(foot + 0.5 * size * n, [size, size, size], frame_from_axis(n))
+    return CSGTree.intersection(tree, floor), True

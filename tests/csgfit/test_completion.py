@@ -94,3 +94,74 @@ def test_real_captures(name, kind, most):
     assert m["verdict"] == "partial"
     # measured: scan -> fit 0.0081 / 0.0035 / 0.0068 of the diagonal (the hull's 0.011 / 0.006 / 0.014)
     assert m["completion"]["scan_to_fit"] < {"pepper_can": 0.0095, "cheezit_box": 0.005, "box_corner": 0.008}[name]
+
+
+def test_the_object_alone_keeps_its_segments_and_drops_the_floor():
+    from csgfit.assemble.completion import without_support
+
+    cap = _capture(BOX, seed=2, support=True)
+    seg = segment(cap.points, None, seed=0)
+    idx, (n, off) = object_points(seg)
+    obj = without_support(seg, idx)
+    assert np.array_equal(obj.points, seg.points[np.sort(idx)]) and len(obj.labels) == len(obj.points)
+    assert np.mean(np.abs(obj.points @ n - off) <= 2.0 * seg.eps) == 0.0  # no floor point left
+    for k, s in enumerate(obj.segments):
+        assert np.all(np.diff(s.indices) > 0) and s.indices.max() < len(obj.points)
+        assert np.all(obj.labels[s.indices] == k)
+    floor_like = [s for s in obj.segments if s.kind == "plane" and abs(float(np.asarray(s.params.normal) @ n)) > 0.99
+                  and np.median(np.abs(obj.points[s.indices] @ n - off)) < 3.0 * seg.eps]
+    assert not floor_like
+    assert len(obj.preprocessed.points) == len(obj.points)
+
+
+def test_a_tree_below_the_support_plane_is_cut_there():
+    from csgfit.assemble.completion import clipped_at_support
+    from csgfit.csg.evaluate import mesh_of
+    from csgfit.csg.primitives import Primitive
+    from csgfit.csg.tree import CSGTree
+
+    tree = CSGTree.leaf(Primitive.box([0, 0, 0], [2, 2, 2]))
+    pts = np.random.default_rng(0).uniform([-1, -1, 0], [1, 1, 1], (500, 3))
+    cut, done = clipped_at_support(tree, (np.array([0.0, 0.0, 1.0]), 0.0), pts, 1e-3)
+    assert done and cut.n_primitives == 2
+    m = mesh_of(cut)
+    assert m.bounds[0, 2] == pytest.approx(0.0, abs=1e-6) and m.volume == pytest.approx(4.0, rel=1e-3)
+    same, done = clipped_at_support(tree, (np.array([0.0, 0.0, 1.0]), -1.5), pts, 1e-3)
+    assert not done and same is tree
+
+
+@pytest.mark.slow
+def test_a_capture_on_a_floor_is_fitted_without_the_floor():
+    from csgfit import fit_primitives
+
+    bracket = trimesh.boolean.union([trimesh.creation.box(extents=[0.16, 0.08, 0.02]),
+                                     trimesh.creation.box(extents=[0.02, 0.08, 0.10],
+                                                          transform=trimesh.transformations.translation_matrix(
+                                                              [0.07, 0, 0.06]))], engine="manifold")
+    cap = _capture(bracket, seed=1, support=True)
+    fit = fit_primitives(cap.points, seed=0, threads=1)
+    sp = fit.metrics.get("support_plane")
+    # no single primitive completes an L: the general pipeline ran, on the object alone, the floor left out
+    assert fit.metrics.get("completion") is None and not fit.metrics["fallback"]
+    assert sp is not None and sp["points_removed"] > 0.2 * len(cap.points)
+    n, off = np.asarray(sp["normal"]), sp["offset"]
+    assert float(np.min(fit.to_mesh().vertices @ n - off)) > -0.01 * float(np.linalg.norm(np.ptp(cap.points, 0)))
+    assert float(np.min(fit.scan_points @ n - off)) > 0.0  # the fit was checked against the object's points
+
+
+def test_a_floor_is_a_camera_frame_floor_only_with_the_camera_above_it():
+    from types import SimpleNamespace as NS
+
+    from csgfit.api import _from_camera, _seen_from_origin
+
+    rng = np.random.default_rng(0)
+    P = rng.uniform([-0.1, -0.1, 0.55], [0.1, 0.1, 0.65], (400, 3))  # 0.6 m in front of the camera
+    N = -P / np.linalg.norm(P, axis=1, keepdims=True)  # every normal facing the camera
+    seg = NS(points=P, normals=N)
+    idx = np.arange(400)
+    floor = (np.array([0.0, 0.0, -1.0]), -0.7)  # a floor behind the object, the object towards the camera
+    assert _from_camera(seg, (idx, floor)) and not _seen_from_origin(seg, (idx, floor))
+    assert not _from_camera(seg, (idx, (-floor[0], 0.7)))  # the camera on the far side of that plane
+    assert not _from_camera(NS(points=P - P.mean(0), normals=N), (idx, floor))  # the origin inside the cloud
+    flipped = NS(points=P, normals=np.where(np.arange(400)[:, None] % 2 == 0, -N, N))
+    assert _seen_from_origin(flipped, (idx, floor))  # half the normals face away from the camera
