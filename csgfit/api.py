@@ -304,21 +304,27 @@ def _seen_from_origin(seg, obj) -> bool:
     return float(np.mean(np.sum(N * -P, axis=1) > 0.0)) < MIN_FACING_CAMERA
 
 
-def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, label: str = ""):
+def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, label: str = "", fits=None):
     """The fit and assembly stages on a segmentation (a ChainResult). ``on_object``: for a one-sided capture that
     stands on a plane, (the object's point indices, the support plane) of
     :func:`csgfit.assemble.completion.object_points`: the stages then see the object's points alone
     (:func:`csgfit.assemble.completion.without_support`: no floor, no neighbours' remnants) and the tree is cut at
-    the support plane (:func:`_clipped`), which closes the bottom the camera did not see."""
+    the support plane (:func:`_clipped`), which closes the bottom the camera did not see. ``fits``: the fitted
+    shapes of an earlier try of the same segmentation: only the assembly runs."""
     from .assemble.completion import without_support
-    from .stages import ChainResult, Segmented
+    from .stages import ChainResult, Fitted, Segmented
+
+    def run(data):
+        if fits is None:
+            return chain.run(data, seed=seed, progress=progress, start=2, label=label)
+        return chain.run(Fitted(data.pre, data.segmentation, tuple(fits)), seed=seed, progress=progress, start=3,
+                         label=label)
 
     if on_object is None:
-        return chain.run(segmented, seed=seed, progress=progress, start=2, label=label)
+        return run(segmented)
     idx, support = on_object
     seg = segmented.segmentation
-    data = Segmented(segmented.pre, without_support(seg, idx))
-    res = chain.run(data, seed=seed, progress=progress, start=2, label=label)
+    res = run(Segmented(segmented.pre, without_support(seg, idx)))
     info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
             "points_removed": int(len(seg.points) - len(idx)), "cut": False}
     out = res.output
@@ -424,11 +430,12 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: floa
     The retries stop at the first good or partial one; a retry starts only while the fit's time budget
     (:mod:`csgfit.budget`) still holds a whole try (``try_seconds``: what the first try's segmentation, fit,
     assembly and checks took); a retry whose segmentation equals an earlier try's (the same segments, of the same
-    kinds, over the same points) is not fitted and assembled again.
+    kinds, over the same points) reuses that try's fitted shapes and only assembles them anew (the assembly's own
+    draws, its labelled samples, still differ by seed and decide some trees).
 
     Returns (Assembled, FitCheck, retried, warning messages, attempts, extra seconds per stage, the fits its
     fit stage offered); attempts: None, or one ``{"seed", "cd_seen", "verdict"}`` per try with ``"kept"`` on the
-    returned one (``{"seed", "same_as"}`` for a retry whose segmentation repeated the seed ``same_as``'s)."""
+    returned one, and ``"fits_of"``: the seed whose fitted shapes a retry reused)."""
     from .budget import current as current_budget
     from .stages import Preprocessed
 
@@ -444,7 +451,7 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: floa
     attempts = [{"seed": seed, "cd_seen": check.fit_cd, "verdict": v}]
     best, best_i, offered = guarded, 0, first.fits
     extra: dict = {}
-    seen = [(seed, _segmentation_key(first.segmentation))]
+    seen = [(seed, _segmentation_key(first.segmentation), first.fits)]
     n, pre = int(output.poor_retries), Preprocessed(first.pre)
     for i in range(1, n + 1):
         if not budget.fits(try_seconds, "the retries with other seeds"):
@@ -453,25 +460,26 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: floa
         label = f", seed {s} ({i}/{n})"
         head = chain.run(pre, seed=s, progress=progress, start=1, stop=2, label=label)
         key = _segmentation_key(head.output.segmentation)
-        same = next((s0 for s0, k0 in seen if k0 == key), None)
+        same = next(((s0, f0) for s0, k0, f0 in seen if k0 == key), None)
         extra["segmentation"] = extra.get("segmentation", 0.0) + head.timings.get("segmentation", 0.0)
-        if same is not None:  # the same segments again: the same tree again
-            attempts.append({"seed": s, "same_as": same})
-            continue
-        seen.append((s, key))
         obj = None
-        if on_object:  # a capture on a support plane: this segmentation's own object and plane
+        if on_object:  # a capture on a floor: this segmentation's own object and floor
             from .assemble.completion import object_points
 
             obj = object_points(head.output.segmentation)
-            obj = obj if obj[1] is not None else None
-        res = _fit_and_assemble(chain, head.output, s, progress, obj, label)
+            obj = obj if _from_camera(head.output.segmentation, obj) else None
+        # the same segments as an earlier try: its fitted shapes again, only the assembly draws anew
+        res = _fit_and_assemble(chain, head.output, s, progress, obj, label,
+                                fits=None if same is None else same[1])
+        if same is None:
+            seen.append((s, key, res.output.fits))
         for section, seconds in res.timings.items():
             if section != "total":
                 extra[section] = extra.get(section, 0.0) + seconds
         again = _guarded(chain, res.output, s)
         v2 = _verdict_of(again[0], again[1], output)
-        attempts.append({"seed": s, "cd_seen": again[1].fit_cd, "verdict": v2})
+        attempts.append({"seed": s, "cd_seen": again[1].fit_cd, "verdict": v2,
+                         **({} if same is None else {"fits_of": same[0]})})
         if rank(again[0], again[1]) < rank(best[0], best[1]):
             best, best_i, offered = again, len(attempts) - 1, res.output.fits
         if v2 not in ("poor", "fallback"):  # a good or partial one: no further seeds

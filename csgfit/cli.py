@@ -558,10 +558,9 @@ def _summary(fit, seconds, verbose):
     tries = m.get("attempts") or []
     if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
         kept = next((t for t in tries if t.get("kept")), tries[0])
-        fitted = [t for t in tries if "same_as" not in t]
-        same = len(tries) - len(fitted)
+        same = sum("fits_of" in t for t in tries)
         others = (f"{len(tries) - 1} other seed{'s' if len(tries) != 2 else ''} tried"
-                  + (f" ({same} segmented as an earlier one: not fitted again)" if same else "")
+                  + (f" ({same} segmented as an earlier one: its shapes assembled anew)" if same else "")
                   if len(tries) > 1 else "no other seed tried (the time budget held no whole try)")
         console.print(f"the first fit was {tries[0]['verdict']}: {others}, kept seed {kept['seed']} "
                       f"(cd {_num(kept['cd_seen'])} against {_num(tries[0]['cd_seen'])})", highlight=False)

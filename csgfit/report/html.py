@@ -55,8 +55,8 @@ _METRIC_NOTES = {
     "surface_unsupported": "share of that surface more than 1 % of the diagonal from every scan point",
     "reach": "how far the solid reaches past the scan's bounding box / scan diagonal",
     "retried": "the first assembly was rejected and the tree assembled again",
-    "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict (same_as: segmented as that "
-                "seed's try, not fitted again); the returned one is kept",
+    "attempts": "a poor first fit's tries with other seeds: seed, cd_seen, verdict (fits_of: segmented as that "
+                "seed's try, whose fitted shapes were assembled anew); the returned one is kept",
     "time_budget": "present when the fit's time budget ran out: its seconds and what was cut short",
     "verdict": "good, partial, poor or fallback",
     "completion": "a one-sided capture completed as one primitive: its kind, the share of points it explains, "

@@ -209,7 +209,7 @@ def test_no_retry_starts_when_the_budget_cannot_hold_one(bracket_cloud, monkeypa
 
 
 @pytest.mark.slow
-def test_a_retry_that_segments_as_an_earlier_try_is_not_fitted_again(bracket_cloud, monkeypatch):
+def test_a_retry_that_segments_as_an_earlier_try_reuses_its_fitted_shapes(bracket_cloud, monkeypatch):
     import csgfit.api
     import csgfit.assemble.guard as guard
 
@@ -222,8 +222,9 @@ def test_a_retry_that_segments_as_an_earlier_try_is_not_fitted_again(bracket_clo
     monkeypatch.setattr(csgfit.stages, "_fit", lambda *a: calls.append(1) or fit_stage(*a))
     fit = fit_primitives(bracket_cloud, seed=0, threads=1)
     tries = fit.metrics["attempts"]
-    assert tries[0]["seed"] == 0 and tries[0]["kept"] and tries[1:] == [{"seed": 0, "same_as": 0}] * 3
-    assert len(calls) == 1  # segmented four times, fitted (and assembled) once
+    assert [t["seed"] for t in tries] == [0] * 4 and [t.get("fits_of") for t in tries] == [None, 0, 0, 0]
+    assert len(calls) == 1  # segmented four times, fitted once, assembled four times
+    assert len({t["cd_seen"] for t in tries}) == 1  # the same seed: the same assembly each time
     once = fit_primitives(bracket_cloud, seed=0, threads=1, **{"output.poor_retries": 0})
     assert json.loads(once.to_json())["tree"] == json.loads(fit.to_json())["tree"]
 

@@ -210,14 +210,8 @@ def test_retry_seeds_are_stable_distinct_and_32_bit():
 
 @pytest.mark.slow
 def test_a_fallback_is_tried_with_other_seeds_and_a_fitted_tree_kept(monkeypatch):
-    import csgfit.api
-
     pts, nrm = scan_scene(make_scene("box", 0), 3000, seed=0)
     _shrunk_at_seed_zero(monkeypatch)
-    # a box segments the same with every seed, and a retry that segments as an earlier try is not fitted again
-    # (test_budget.py); here the draw that went wrong is the assembly's, so every segmentation counts as new
-    fresh = iter(range(1000))
-    monkeypatch.setattr(csgfit.api, "_segmentation_key", lambda seg: next(fresh))
     cloud = np.c_[pts, nrm]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -247,11 +241,11 @@ def test_a_poor_fit_keeps_the_try_nearest_the_scan(monkeypatch):
     monkeypatch.setattr(guard, "GOOD_COVERAGE", 1.01)  # every fit is "poor": the retry path on real fits
     fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=1)
     tries = fit.metrics["attempts"]
-    fitted = [t for t in tries if "same_as" not in t]  # a retry that segments as an earlier one is not refitted
-    assert len(tries) == 4 and all(t["verdict"] == "poor" for t in fitted)
-    assert all(t["same_as"] in [f["seed"] for f in fitted] for t in tries if "same_as" in t)
+    assert len(tries) == 4 and all(t["verdict"] == "poor" for t in tries)
+    # a retry that segments as an earlier one reuses that try's fitted shapes
+    assert all(t["fits_of"] in [f["seed"] for f in tries[:i]] for i, t in enumerate(tries) if "fits_of" in t)
     kept = [t for t in tries if t.get("kept")]
-    assert len(kept) == 1 and kept[0]["cd_seen"] == min(t["cd_seen"] for t in fitted) == fit.metrics["cd_seen"]
+    assert len(kept) == 1 and kept[0]["cd_seen"] == min(t["cd_seen"] for t in tries) == fit.metrics["cd_seen"]
     good = fit_primitives(np.c_[pts, nrm], seed=0, threads=1, **{"output.poor_retries": 0})
     assert "attempts" not in good.metrics and fit.metrics["cd_seen"] <= good.metrics["cd_seen"]
 
