@@ -51,7 +51,7 @@ def measure(k: int, n_points: int, threads: int) -> dict:
     return {"grid": k, "holes": k * k, "segments": len(fit.details.segmentation.segments),
             "candidates": build.metrics.get("n_candidates"), "n_prims": fit.metrics["n_prims"],
             "seconds": seconds, "timings": {k_: v for k_, v in fit.timings.items()},
-            "assembly": dict(build.timings), "iou": volumetric_iou(mesh, fit.to_mesh()), "verdict": fit.metrics["verdict"]}
+            "assembly": {**build.timings, "snap": fit.timings["assemble"] - build.timings.get("total", 0.0)}, "iou": volumetric_iou(mesh, fit.to_mesh()), "verdict": fit.metrics["verdict"]}
 
 
 def slope(x, y) -> float | None:
@@ -76,18 +76,20 @@ def main() -> None:
         a = r["assembly"]
         print(f"{k}x{k} holes: {r['segments']} segments, {r['candidates']} candidates, {r['n_prims']} prims, "
               f"assemble {r['timings']['assemble']:.2f} s (candidates {a.get('candidates', 0):.2f}, samples "
-              f"{a.get('samples', 0):.2f}, search {a.get('search', 0):.2f}, check {a.get('check', 0):.2f}), total "
+              f"{a.get('samples', 0):.2f}, search {a.get('search', 0):.2f}, check {a.get('check', 0):.2f}, snap "
+              f"{a.get('snap', 0):.2f}), total "
               f"{r['seconds']:.2f} s, IoU {r['iou']:.3f}", flush=True)
     seg = [r["segments"] for r in rows]
     slopes = {"assemble_s": slope(seg, [r["timings"]["assemble"] for r in rows]),
               "search_s": slope(seg, [r["assembly"].get("search", 0) for r in rows]),
+              "snap_s": slope(seg, [r["assembly"].get("snap", 0) for r in rows]),
               "candidates": slope(seg, [r["candidates"] for r in rows]),
               "total_s": slope(seg, [r["seconds"] for r in rows])}
     header = ["holes", "segments", "candidates", "prims", "segmentation s", "assemble s", "cands s", "samples s",
-              "search s", "check s", "total s", "IoU", "verdict"]
-    body = [[r["holes"], r["segments"], r["candidates"], r["n_prims"], fmt(r["timings"]["segmentation"], ".2f"),
-             fmt(r["timings"]["assemble"], ".2f"), *[fmt(r["assembly"].get(k), ".2f") for k in
-                                                     ("candidates", "samples", "search", "check")],
+              "search s", "check s", "snap s", "total s", "IoU", "verdict"]
+    body = [[str(r["holes"]), str(r["segments"]), str(r["candidates"]), str(r["n_prims"]),
+             fmt(r["timings"]["segmentation"], ".2f"), fmt(r["timings"]["assemble"], ".2f"),
+             *[fmt(r["assembly"].get(k), ".2f") for k in ("candidates", "samples", "search", "check", "snap")],
              fmt(r["seconds"], ".2f"), fmt(r["iou"], ".3f"), r["verdict"]] for r in rows]
     text = table(header, body)
     print("\n" + text)

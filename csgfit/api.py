@@ -294,14 +294,20 @@ def _from_camera(seg, obj) -> bool:
 
 
 def _seen_from_origin(seg, obj) -> bool:
-    """Whether a capture in its camera's frame (:func:`_from_camera`) has normals that face away from the
-    camera on part of its object: fewer than :data:`MIN_FACING_CAMERA` of the object's normals face the origin,
-    where a surface seen in one view faces the camera everywhere."""
+    """Whether a capture in its camera's frame (:func:`_from_camera`) is one view from the origin
+    (:func:`csgfit.assemble.completion.occluded_share` below :data:`~csgfit.assemble.completion.MAX_OCCLUDED`)
+    with normals that face away from the camera on part of its object: fewer than :data:`MIN_FACING_CAMERA` of
+    the object's normals face the origin, where a surface seen in one view faces the camera everywhere."""
+    from .assemble.completion import MAX_OCCLUDED, occluded_share
+
     idx, support = obj
     if support is None or len(idx) < 10:
         return False
     P, N = seg.points[idx], seg.normals[idx]
-    return float(np.mean(np.sum(N * -P, axis=1) > 0.0)) < MIN_FACING_CAMERA
+    if float(np.mean(np.sum(N * -P, axis=1) > 0.0)) >= MIN_FACING_CAMERA:
+        return False
+    pre = getattr(seg, "preprocessed", None)
+    return occluded_share(seg.points, None if pre is None else pre.spacing) < MAX_OCCLUDED
 
 
 def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, label: str = "", fits=None):

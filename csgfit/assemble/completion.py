@@ -574,3 +574,28 @@ def clipped_at_support(tree, support, points: np.ndarray, tol: float):
     foot = P.mean(0) - (float(P.mean(0) @ n) - off) * n  # the object's centre dropped onto the plane
     floor = Primitive.box(foot + 0.5 * size * n, [size, size, size], frame_from_axis(n))
     return CSGTree.intersection(tree, floor), True
+
+
+#: A cloud is one view from the origin when fewer than this share of its points lie behind another point of it
+#: along their ray from the origin (one view: 0.6-8 % on depth-camera captures, from their silhouettes' smear;
+#: two views: 18-41 %).
+MAX_OCCLUDED = 0.12
+
+
+def occluded_share(points: np.ndarray, spacing: float | None = None) -> float:
+    """The share of ``points`` that lie behind another of them seen from the origin: a neighbour within two
+    spacings' angle of their ray from the origin is nearer to it by more than five spacings (``spacing``: the
+    points' median nearest-neighbour distance when None). ~0 for one view of a camera at the origin, large for
+    views from elsewhere (the back of a part seen from the front)."""
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(points, dtype=np.float64)
+    r = np.linalg.norm(P, axis=1)
+    if len(P) < 10 or not np.all(r > 0):
+        return 1.0
+    if spacing is None:
+        spacing = float(np.median(cKDTree(P).query(P, k=2)[0][:, 1]))
+    ang = float(spacing) / float(np.median(r))
+    dist, j = cKDTree(P / r[:, None]).query(P / r[:, None], k=8, distance_upper_bound=2.0 * ang)
+    rj = np.where(np.isfinite(dist), r[np.minimum(j, len(r) - 1)], np.inf)
+    return float(np.mean(np.any(rj < r[:, None] - 5.0 * float(spacing), axis=1)))

@@ -155,7 +155,7 @@ def test_a_floor_is_a_camera_frame_floor_only_with_the_camera_above_it():
     from csgfit.api import _from_camera, _seen_from_origin
 
     rng = np.random.default_rng(0)
-    P = rng.uniform([-0.1, -0.1, 0.55], [0.1, 0.1, 0.65], (400, 3))  # 0.6 m in front of the camera
+    P = np.c_[rng.uniform(-0.1, 0.1, (400, 2)), np.full(400, 0.6)]  # a face 0.6 m in front of the camera
     N = -P / np.linalg.norm(P, axis=1, keepdims=True)  # every normal facing the camera
     seg = NS(points=P, normals=N)
     idx = np.arange(400)
@@ -165,3 +165,16 @@ def test_a_floor_is_a_camera_frame_floor_only_with_the_camera_above_it():
     assert not _from_camera(NS(points=P - P.mean(0), normals=N), (idx, floor))  # the origin inside the cloud
     flipped = NS(points=P, normals=np.where(np.arange(400)[:, None] % 2 == 0, -N, N))
     assert _seen_from_origin(flipped, (idx, floor))  # half the normals face away from the camera
+    # a second view from behind: its points lie behind the first view's along the rays from the origin
+    both = np.vstack([P, P + [0.0, 0.0, 0.05]])
+    two = NS(points=both, normals=np.vstack([flipped.normals, -flipped.normals]))
+    assert not _seen_from_origin(two, (np.arange(800), floor))
+
+
+def test_occluded_share_tells_one_view_from_two():
+    from csgfit.assemble.completion import MAX_OCCLUDED, occluded_share
+
+    one = _capture(BOX, seed=2, support=False)
+    two = depth_capture(BOX, depth_camera_preset("depth_camera_2", size=float(np.linalg.norm(BOX.extents)),
+                                                 range_m=0.6), seed=2)
+    assert occluded_share(one.points) < MAX_OCCLUDED < occluded_share(two.points)
