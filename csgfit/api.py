@@ -233,25 +233,14 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
     :func:`_best_of_seeds` returns, the notes of every stage run)."""
     from .budget import current as current_budget
     from .notes import collecting_notes
-    from .stages import ChainResult, Preprocessed, ScanInput, build_chain
+    from .stages import ChainResult, ScanInput, build_chain
 
     # torch's pool is not ours to set: no stage runs torch (the shipped weights run in numpy, regpn.runtime), and a
     # torch regressor of a user's checkpoint holds its forward pass to one thread itself
     with thread_limit(threads, torch=False), collecting_notes() as notes:
         chain = build_chain(cfg)
         head = chain.run(ScanInput(points, normals), seed=seed, progress=progress, stop=2)
-        capture = _capture(chain, head.output.segmentation)
-        if capture is not None and not _from_camera(head.output.segmentation, capture[0]):
-            capture = (capture[0][0], None), capture[1]  # a plane under it, but no camera over that plane
-        if capture is not None and _seen_from_origin(head.output.segmentation, capture[0]):
-            # a capture in its camera's frame whose object faces away from the camera here and there: its
-            # normals oriented towards the camera and trusted (no ray-parity vote, which an open view misleads)
-            pre = head.output.pre
-            P = pre.points
-            facing = np.where(np.sum(pre.normals * -P, axis=1) < 0.0, -1.0, 1.0)[:, None]
-            pre = replace(pre, normals=pre.normals * facing, normals_estimated=False)
-            head = chain.run(Preprocessed(pre), seed=seed, progress=progress, start=1, stop=2)
-            capture = _capture(chain, head.output.segmentation)
+        head, capture = _captured(chain, head, seed, progress)
         quick = _completed_at_once(chain, head, capture, seed)
         if quick is not None:  # one primitive is the whole capture: no fit, no assembly
             return chain, quick[0], (*quick[1], None, {}, ()), notes
@@ -273,6 +262,27 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
             best = _best_of_seeds(chain, result.output, guarded, seed, progress, try_seconds,
                                   on_object=on_object is not None)
     return chain, result, best, notes
+
+
+def _captured(chain, head, seed: int, progress):
+    """The segmentation (``head``: the chain run up to it) and :func:`_capture` of a cloud, with a capture's floor
+    kept only under a camera at the origin (:func:`_from_camera`), and a one-view capture whose object faces away
+    from its camera in places (:func:`_seen_from_origin`) segmented again with its normals turned towards the
+    camera and trusted (no ray-parity vote, which an open view misleads). Returns (head, capture)."""
+    from .stages import ChainResult, Preprocessed
+
+    capture = _capture(chain, head.output.segmentation)
+    if capture is not None and not _from_camera(head.output.segmentation, capture[0]):
+        capture = (capture[0][0], None), capture[1]  # a plane under it, but no camera over that plane
+    if capture is None or not _seen_from_origin(head.output.segmentation, capture[0]):
+        return head, capture
+    pre = head.output.pre
+    facing = np.where(np.sum(pre.normals * -pre.points, axis=1) < 0.0, -1.0, 1.0)[:, None]
+    pre = replace(pre, normals=pre.normals * facing, normals_estimated=False)
+    again = chain.run(Preprocessed(pre), seed=seed, progress=progress, start=1, stop=2)
+    timings = {**head.timings, "segmentation": head.timings.get("segmentation", 0.0) +
+               again.timings.get("segmentation", 0.0)}
+    return ChainResult(again.output, timings), _capture(chain, again.output.segmentation)
 
 
 #: A capture's object whose normals face its camera (the origin of the camera frame) less often than this has
