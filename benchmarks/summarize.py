@@ -206,9 +206,22 @@ def _speed(d: dict) -> list[list[str]]:
     return rows
 
 
+def _designs(d: dict) -> list[list[str]]:
+    by = {x["setting"]: x for x in d["summary"]}
+    labels = {"uniform": "area-uniform + normals", "full_noisy": "six noisy views", "top4_noisy": "from above"}
+    shown = [k for k in labels if k in by]
+    if not shown:
+        return []
+    n = by[shown[0]]["n"]
+    return [[f"{n} Fusion 360 Gallery parts (scanner clouds at a 100 mm diagonal), "
+             + " / ".join(labels[k] for k in shown) + ": CD_norm / IoU",
+             ", ".join(f"{cd(by[k]['cd'])} / {f3(by[k]['iou'])}" for k in shown),
+             "filtered convex hull " + ", ".join(f"{cd(by[k]['hull_cd'])} / {f3(by[k]['hull_iou'])}" for k in shown)]]
+
+
 # result name -> its rows, in the table's order
 ROWS = {"external": _external, "scans": _scans, "scenes": _scenes, "supershape_parts": _supershape_parts,
-        "captures": _captures, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
+        "captures": _captures, "designs": _designs, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
         "cli_speed": _cli_speed,
         "table3_shipped": _table3_shipped, "table3": _table3, "regressor": _regressor,
         "regressor_speed": _regressor_speed}
