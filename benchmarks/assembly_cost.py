@@ -3,9 +3,10 @@
     python benchmarks/assembly_cost.py [--grids 1 2 3 4 6 8] [--points 20000] [--threads 2]
 
 Each part is a 120 x 120 x 10 plate with k x k holes (radius 0.18 x the pitch), 20,000 area-uniform samples with
-normals; ``fit_primitives(cloud, seed=0, threads=N, time_budget=0)`` (no budget: the whole cost is measured) in
-this process after a warm-up fit. Per part: segments, candidates, primitives in the tree, the stage seconds and the
-assembly's own split (candidates, labelled samples, search, tree check: ``details.build.timings``), the volumetric IoU
+normals; ``fit_primitives(cloud, seed=0, threads=N, time_budget=0, output.poor_retries=0)`` (no budget and one
+try: the cost of one assembly) in this process after a warm-up fit. Per part: segments, candidates, primitives in the tree, the stage seconds and the
+assembly's own split (candidates, labelled samples, search, tree check: ``details.build.timings``; snap: the rest of
+the stage, design-intent snapping), the volumetric IoU
 of the fit against the true plate (``csgfit.metrics.volumetric_iou``). The log-log slopes of the assembly seconds and of the
 candidate count against the segment count say how the cost grows (1: linear, 2: quadratic).
 Writes benchmarks/results/assembly_cost.json and .md.
@@ -45,7 +46,7 @@ def measure(k: int, n_points: int, threads: int) -> dict:
     mesh = mesh_of(tree)
     pts, nrm, _ = sample_surface(mesh, n_points, seed=0)
     t0 = time.perf_counter()
-    fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=threads, time_budget=0)
+    fit = fit_primitives(np.c_[pts, nrm], seed=0, threads=threads, time_budget=0, **{"output.poor_retries": 0})
     seconds = time.perf_counter() - t0
     build = fit.details.build
     return {"grid": k, "holes": k * k, "segments": len(fit.details.segmentation.segments),

@@ -172,13 +172,14 @@ def fit_primitives(cloud, *, pipeline: Any = "default", seed: int = 0, threads: 
     from .csg.serialize import InputSummary
     from .exchange.io import read_cloud
     from .exchange.validation import check_cloud
+    from .stages import output_config
 
     t0 = time.perf_counter()
     _check_seed_and_threads(seed, threads)
     if time_budget is not None:
         overrides = {**overrides, "output.time_budget": _checked_budget(time_budget)}
     cfg = load_pipeline(pipeline, overrides)
-    with fit_budget(cfg.output.to_dict().get("time_budget")) as budget:
+    with fit_budget(output_config(cfg).time_budget) as budget:
         c = read_cloud(cloud)
         points, normals = check_cloud(c.points, c.normals, name=os.path.basename(str(c.source)))
         origin = local_origin(points)

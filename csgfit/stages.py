@@ -21,7 +21,7 @@ from pipelines.schema import defaults
 from .exceptions import ConfigError
 
 __all__ = ["STAGES", "SECTIONS", "Stage", "OutputConfig", "ScanInput", "Preprocessed", "Segmented", "Fitted",
-           "Assembled", "Chain", "ChainResult", "build_chain", "register", "GREEDY_BEAM"]
+           "Assembled", "Chain", "ChainResult", "build_chain", "output_config", "register", "GREEDY_BEAM"]
 
 SECTIONS = ("preprocess", "segmentation", "fit", "assemble")
 _OUT = defaults("output")
@@ -269,9 +269,14 @@ def build_chain(pipeline_config) -> Chain:
             raise ConfigError(f"pipeline {pipeline_config.name!r}: {section} stage {sc.stage!r} is not "
                               f"registered in csgfit (known: {', '.join(STAGES[section])})")
         steps.append((section, sc.stage, stage.run, stage.settings(_frozen(sc.params.to_dict()))))
+    return Chain(tuple(steps), output_config(pipeline_config))
+
+
+def output_config(pipeline_config) -> OutputConfig:
+    """The :class:`OutputConfig` of a validated ``pipelines.PipelineConfig``'s output section."""
     out = _frozen(pipeline_config.output.to_dict())
     known = {f.name for f in fields(OutputConfig)}
-    return Chain(tuple(steps), OutputConfig(**{k: v for k, v in out.items() if k in known}))
+    return OutputConfig(**{k: v for k, v in out.items() if k in known})
 
 
 # ------------------------------------------------------------------------------------------------

@@ -353,13 +353,17 @@ class _State:
         if prim == self.prims[k]:
             return True
         sdf = self.sdf[:k] + [_rule(prim).sdf(prim, self.P)] + self.sdf[k + 1:]
-        # only the nodes above primitive k change: the others keep their values
+        # only the nodes above primitive k change, and each only at the points where it can: the others keep
+        # their values
         values = dict(self.values)
         node = next(n for n, i in self.leaf.items() if i == k)
         values[node] = (sdf[k], values[node][1])
+        at = None
         while node in self.parent:
-            node = self.parent[node]
-            values[node] = self._node_value(node, values)
+            child, node = node, self.parent[node]
+            if at is None:
+                at = self._may_change(node, child, values[child][0], k)
+            values[node] = self._node_value(node, values, at)
         rms = self._rms(values[0][0])
         ok = all(rms[i] - self.base[i] <= self.budget for i in self.counted)
         cost = max((rms[i] - self.now[i] for i in self.counted), default=0.0)
@@ -387,16 +391,35 @@ class _State:
         visit(0)
         return values
 
-    def _node_value(self, node: int, values: dict) -> tuple[np.ndarray, np.ndarray]:
-        """An inner node's (signed distance, owner) from its children's in ``values``."""
+    def _node_value(self, node: int, values: dict, at: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """An inner node's (signed distance, owner) from its children's in ``values``; with ``at`` (point indices)
+        only there, the node's current values elsewhere."""
         t = self.tree
         parts = [values[c] for c in t.children(node)]
+        if at is not None:
+            parts = [(p[0][at], p[1][at]) for p in parts]
         d, own = np.stack([p[0] for p in parts]), np.stack([p[1] for p in parts])
         if t.op(node) == "difference":
             d[1:] = -d[1:]
         pick = np.argmin(d, 0) if t.op(node) == "union" else np.argmax(d, 0)
         cols = np.arange(d.shape[1])
-        return d[pick, cols], own[pick, cols]
+        if at is None:
+            return d[pick, cols], own[pick, cols]
+        out_d, out_own = self.values[node][0].copy(), self.values[node][1].copy()
+        out_d[at], out_own[at] = d[pick, cols], own[pick, cols]
+        return out_d, out_own
+
+    def _may_change(self, node: int, child: int, new: np.ndarray, k: int) -> np.ndarray:
+        """The points where ``node``'s value can change when its leaf ``child`` (primitive ``k``) takes the signed
+        distances ``new``: where the node's value came from ``k``, or where the new distance is at least as good
+        as the node's (ties included, so that the owner an argmin / argmax picks is the same as a full
+        recomputation's). Everywhere else the node, and so every node above it, keeps its value."""
+        t = self.tree
+        d, own = self.values[node]
+        op = t.op(node)
+        v = -new if op == "difference" and t.children(node)[0] != child else new
+        better = v <= d if op == "union" else v >= d
+        return np.flatnonzero((own == k) | better)
 
 
 # ---------------------------------------------------------------------------------------------
