@@ -4,7 +4,8 @@
 
 - the assembly's tree search stops improving at the budget's end and returns the best tree it has
   (:meth:`Budget.expired`, checked between search steps);
-- optional work after a tree exists (design-intent snapping, the guard's reassembly) is skipped once it ran out;
+- optional work after a tree exists (pruning trials of the tree check, design-intent snapping, the guard's
+  reassembly) is skipped once it ran out;
 - a poor fit's retries with other seeds start only while the budget still holds a whole try (:meth:`Budget.fits`,
   the first try's own seconds as the estimate).
 
@@ -24,10 +25,11 @@ from typing import Callable, Iterator
 
 __all__ = ["Budget", "fit_budget", "current", "clock", "RESERVE_FRAC", "RESERVE_MAX"]
 
-#: Share of the budget kept for the checks, metrics and fallbacks after the stages stop.
-RESERVE_FRAC = 0.15
+#: Share of the budget kept for the checks, metrics and fallbacks after the stages stop (on InverseCSG 140 seen
+#: from above the tree check, the guard and the metrics took 4-5 s after its search stopped).
+RESERVE_FRAC = 0.25
 #: The most seconds kept for them.
-RESERVE_MAX = 3.0
+RESERVE_MAX = 5.0
 
 
 def clock() -> float:

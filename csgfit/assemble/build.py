@@ -402,7 +402,7 @@ def _checked_tree(steps, cands, P, inside, samples, penalty, cfg, seed):
     from ..csg.evaluate import mesh_of
 
     diag = float(np.linalg.norm(P.max(0) - P.min(0)))
-    if steps and cfg.cd_trials > 0 and len(steps) > 1:
+    if steps and cfg.cd_trials > 0 and len(steps) > 1 and not current_budget().expired("the tree check's pruning"):
         base_err = float(np.sum(samples.weight[apply_sequence(inside, steps) != samples.inside]))
         cost = []
         prefix, suffix = prefix_states(inside, steps), suffix_maps(inside, steps)  # a trial: one pass

@@ -34,11 +34,11 @@ class Ticks:
 def test_budget_left_expired_fits_and_report():
     now = [0.0]
     b = Budget(20.0, lambda: now[0])
-    assert b.limited and b.left() == pytest.approx(17.0)  # 20 s less the reserve (15 %, at most 3 s)
+    assert b.limited and b.left() == pytest.approx(15.0)  # 20 s less the reserve (25 %, at most 5 s)
     assert not b.expired("search") and b.fits(10.0, "retries") and b.report() is None and b.message() is None
     now[0] = 12.0
     assert not b.fits(10.0, "retries") and b.cut == ["retries"]
-    now[0] = 17.5
+    now[0] = 15.5
     assert b.expired("search") and b.expired("search") and b.cut == ["retries", "search"]
     assert b.report() == {"seconds": 20.0, "cut": ["retries", "search"]}
     assert "20 s" in b.message() and "\n" not in b.message()
@@ -52,7 +52,8 @@ def test_no_limit_never_expires(seconds):
 
 
 def test_a_small_budget_keeps_a_reserve():
-    assert Budget(1.0, lambda: 0.0).left() == pytest.approx(0.85)
+    assert Budget(1.0, lambda: 0.0).left() == pytest.approx(0.75)
+    assert Budget(60.0, lambda: 0.0).left() == pytest.approx(55.0)
 
 
 def test_fit_budget_is_the_current_one_inside_only():
