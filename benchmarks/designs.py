@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from collections import Counter
 import sys
 from pathlib import Path
 
@@ -191,7 +192,8 @@ def main() -> None:
                                     "rows": [{k: v for k, v in r.items() if k != "mesh"} for r in rows]})
     per = ["part", "what", "setting", "prims", "kinds", "CD_norm", "IoU", "hull IoU", "verdict", "s", "diagnosis"]
     per_body = [[r["part"], r["what"], r["setting"], fmt(r.get("n_prims")),
-                 ", ".join(f"{k} {n}" for k, n in _count(r.get("kinds") or [])), fmt(r["cd"]), fmt(r["iou"], ".3f"),
+                 ", ".join(f"{k} {n}" for k, n in Counter(r.get("kinds") or []).most_common()), fmt(r["cd"]),
+                 fmt(r["iou"], ".3f"),
                  fmt(r["hull"]["iou"], ".3f"), (r.get("fit_metrics") or {}).get("verdict", "-"),
                  fmt(r.get("wall_seconds"), ".1f"), r["diagnosis"]] for r in rows]
     md = result_path(args.name, ".md")
@@ -201,13 +203,6 @@ def main() -> None:
         + table(header, body, markdown=True) + "\n\n## parts\n\n" + table(per, per_body, markdown=True)
         + f"\n\n![true parts and fits]({png.name})\n"))
     print(f"wrote {path}, {md} and {png}")
-
-
-def _count(kinds) -> list[tuple[str, int]]:
-    out: dict = {}
-    for k in kinds:
-        out[k] = out.get(k, 0) + 1
-    return sorted(out.items(), key=lambda kv: -kv[1])
 
 
 if __name__ == "__main__":

@@ -326,7 +326,7 @@ def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, lab
     stands on a plane, (the object's point indices, the support plane) of
     :func:`csgfit.assemble.completion.object_points`: the stages then see the object's points alone
     (:func:`csgfit.assemble.completion.without_support`: no floor, no neighbours' remnants) and the tree is cut at
-    the support plane (:func:`_clipped`), which closes the bottom the camera did not see. ``fits``: the fitted
+    the support plane (:func:`_on_floor`), which closes the bottom the camera did not see. ``fits``: the fitted
     shapes of an earlier try of the same segmentation: only the assembly runs."""
     from .assemble.completion import without_support
     from .stages import ChainResult, Fitted, Segmented
@@ -343,28 +343,25 @@ def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, lab
     seg = segmented.segmentation
     res = run(Segmented(segmented.pre, without_support(seg, idx)))
     info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
-            "points_removed": int(len(seg.points) - len(idx)), "cut": False}
-    out = res.output
-    out = replace(out, build=replace(out.build, metrics={**out.build.metrics, "support_plane": info}))
-    return ChainResult(_clipped(out, chain.output), res.timings)
+            "points_removed": int(len(seg.points) - len(idx))}
+    return ChainResult(_on_floor(res.output, info, chain.output), res.timings)
 
 
-def _clipped(out, output):
-    """An assembly of a capture's object (``metrics["support_plane"]``: :func:`_fit_and_assemble`) with its tree
-    cut at the support plane where it reaches below it; the hull stand-in and trees above the plane as they are."""
+def _on_floor(out, info, output):
+    """An assembly of a capture's object (``info``: its support plane, :func:`_fit_and_assemble`'s) with
+    ``metrics["support_plane"]`` and its tree cut at that plane where it reaches below it (``"cut"``); the hull
+    stand-in and trees above the plane keep their tree."""
     from .assemble.build import chamfer_to_scan
     from .assemble.completion import clipped_at_support
     from .csg.evaluate import mesh_of
 
     m = out.build.metrics
-    info = m.get("support_plane")
-    if info is None or m.get("fallback"):
-        return out
+    info = {**info, "cut": False}
     P = out.segmentation.points
-    support = (np.asarray(info["normal"]), info["offset"])
-    tree, cut = clipped_at_support(out.build.tree, support, P, 2.0 * float(out.segmentation.eps))
+    tree, cut = (out.build.tree, False) if m.get("fallback") else clipped_at_support(
+        out.build.tree, (np.asarray(info["normal"]), info["offset"]), P, 2.0 * float(out.segmentation.eps))
     if not cut:
-        return out
+        return replace(out, build=replace(out.build, metrics={**m, "support_plane": info}))
     res = output.mesh_resolution
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
@@ -506,9 +503,9 @@ def _best_of_seeds(chain, first, guarded, seed: int, progress, try_seconds: floa
 
 
 def _segmentation_key(seg) -> tuple:
-    """What makes two segmentations the same for the later stages: each segment's kind and points."""
-    return tuple((s.kind, np.asarray(s.indices).tobytes()) for s in seg.segments) + (
-        np.asarray(seg.labels).tobytes(),)
+    """What makes two segmentations the same for the later stages: each segment's kind and points (the labels
+    follow from them)."""
+    return tuple((s.kind, np.asarray(s.indices).tobytes()) for s in seg.segments)
 
 
 def _verdict_of(out, check, output) -> str:
@@ -570,9 +567,7 @@ def _guarded(chain, out, seed: int):
         _, _, assemble, settings = chain.steps[-1]
         again = assemble(Fitted(out.pre, out.segmentation, tuple(fits)), settings, seed=seed, output=chain.output)
         if out.build.metrics.get("support_plane"):  # a capture's object: cut at its support plane again
-            again = _clipped(replace(again, build=replace(again.build, metrics={
-                **again.build.metrics, "support_plane": {**out.build.metrics["support_plane"], "cut": False}})),
-                chain.output)
+            again = _on_floor(again, out.build.metrics["support_plane"], chain.output)
         check2 = check_fit(P, again.build.mesh, seed=seed, hull_cd=check.hull_cd, normals=N, spacing=spacing)
         return (None, None) if again.build.metrics.get("fallback") or check2.wild else (again, check2)
 
@@ -668,12 +663,13 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
     return Assembled(out.pre, seg, (), BuildResult(tree, mesh, metrics, {})), check
 
 
-def _completed(chain, out, guarded, capture, seed: int, obj=None):
+def _completed(chain, out, guarded, capture, seed: int, obj):
     """A one-sided capture (``capture``: :func:`_capture`) whose tree is poor, falls back, or lies farther from the
     scan than one completed primitive (a cylinder from its seen arc, a box from two or three seen faces:
     :func:`csgfit.assemble.completion.complete`) is that primitive, with what it assumes of the unseen side in
     ``metrics["completion"]``; judged on the scan's side only (scan -> surface), since the completed back is
-    assumed, not measured. Returns what :func:`_guarded` returns, or None to keep the tree."""
+    assumed, not measured. Both are judged on the object (``obj``: the capture's object points, the floor and a
+    neighbour's remnant left out). Returns what :func:`_guarded` returns, or None to keep the tree."""
     from .assemble.completion import MIN_EXPLAINED
     from .geometry import surface_distance
 
@@ -684,8 +680,6 @@ def _completed(chain, out, guarded, capture, seed: int, obj=None):
     output = chain.output
     P = out.segmentation.points
     kept = _verdict_of(tree_out, check, output)
-    # both judged on the object (``obj``, the capture's: the floor and a neighbour's remnant left out)
-    obj = P[capture[0][0]] if obj is None else obj
 
     def near(mesh) -> float:
         return float(surface_distance(mesh, obj).mean()) if mesh is not None and len(mesh.faces) else np.inf

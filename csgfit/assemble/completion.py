@@ -560,7 +560,7 @@ def without_support(seg: Segmentation, idx: np.ndarray) -> Segmentation:
 def clipped_at_support(tree, support, points: np.ndarray, tol: float):
     """``tree`` cut at the plane the capture stands on (``support``: (unit normal towards the object, offset)):
     intersected with a box whose bottom face is that plane, when the tree reaches more than ``tol`` below it;
-    else ``tree`` itself (None when nothing reaches below). Returns (tree, whether it was cut)."""
+    else ``tree`` itself. Returns (tree, whether it was cut)."""
     from ..csg.evaluate import mesh_of
     from ..csg.tree import CSGTree
     from ..geometry import frame_from_axis

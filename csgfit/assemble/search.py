@@ -163,8 +163,9 @@ def box_components(boxes: np.ndarray, block: int = 256) -> list[np.ndarray]:
 
     Exact, without the K x K overlap matrix (quadratic in memory and, through its sparse copy, in time: 2.1 s
     at 6,000 candidates): ``block`` boxes at a time, in the order of their lowest x, are compared with the boxes
-    whose x range meets theirs, the components of that block's overlaps are found on a small graph, and each of its boxes is linked to its local component's first box; the
-    components of those links are the overlap graph's (every overlap is seen by the block of one of its boxes)."""
+    whose x range meets theirs, the components of that block's overlaps are found on a small graph, and each of
+    its boxes is linked to its local component's first box; the components of those links are the overlap
+    graph's (every overlap is seen by the block of one of its boxes)."""
     b = np.asarray(boxes, float)
     K = len(b)
     if K == 0:
@@ -342,7 +343,12 @@ def _error(C, labels, weight, steps):
 
 
 def _objective(C, labels, weight, steps, penalty):
-    return _error(C, labels, weight, steps) + penalty * len(steps)
+    return _objective_of(_apply(C, steps), labels, weight, penalty, len(steps))
+
+
+def _objective_of(final, labels, weight, penalty, n_steps: int) -> float:
+    """The objective of a sequence of ``n_steps`` steps whose final membership is ``final``."""
+    return float(np.sum(weight[final != labels])) + penalty * n_steps
 
 
 def _valid(steps):
@@ -365,8 +371,7 @@ def _prune(C, labels, weight, steps, penalty):
             if not _valid(trial):
                 continue
             f0, f1 = suffix[i + 1]
-            final = np.where(prefix[i], f1, f0)
-            obj = float(np.sum(weight[final != labels])) + penalty * len(trial)
+            obj = _objective_of(np.where(prefix[i], f1, f0), labels, weight, penalty, len(trial))
             if obj <= cur:
                 steps, cur, changed = trial, obj, True
                 break
@@ -395,7 +400,7 @@ def _reorder(C, labels, weight, steps, penalty, max_len: int = 24, stop=None):
                     continue
                 f0, f1 = suffix[j]
                 final = np.where(apply_sequence_step(prefix[j], C, steps[i]), f1, f0)
-                obj = float(np.sum(weight[final != labels])) + penalty * len(trial)
+                obj = _objective_of(final, labels, weight, penalty, len(trial))
                 if obj < cur - 1e-9:
                     steps, cur, improved = trial, obj, True
                     break

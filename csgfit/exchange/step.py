@@ -237,7 +237,7 @@ def shape_mesh(shape, deflection_frac: float = 1e-3, angle: float = 0.1):
     from OCP.TopLoc import TopLoc_Location
     from OCP.TopoDS import TopoDS
 
-    lo, hi = solid_check(shape).bbox
+    lo, hi = _bbox(shape)
     diag = float(np.linalg.norm(hi - lo))
     if not np.isfinite(diag) or diag <= 0:
         raise CsgfitError("the shape is empty: nothing to mesh")
@@ -284,8 +284,6 @@ class SolidCheck:
 def solid_check(shape) -> SolidCheck:
     """:class:`SolidCheck` of an OpenCASCADE shape (e.g. :func:`read_step`'s); the box is the optimal one."""
     _require_occ()
-    from OCP.Bnd import Bnd_Box
-    from OCP.BRepBndLib import BRepBndLib
     from OCP.BRepCheck import BRepCheck_Analyzer
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
@@ -294,13 +292,20 @@ def solid_check(shape) -> SolidCheck:
     props = GProp_GProps()
     # adaptive integration: the plain Gauss rule errs by 4e-4 on B-spline solids; this by < 1e-6 (measured)
     BRepGProp.VolumeProperties_s(shape, props, _VOLUME_EPS)
-    box = Bnd_Box()
-    BRepBndLib.AddOptimal_s(shape, box, False, False)
-    bbox = (np.array([box.CornerMin().Coord(), box.CornerMax().Coord()]) if not box.IsVoid()
-            else np.full((2, 3), np.nan))
     return SolidCheck(n_solids=len(solids), valid=bool(BRepCheck_Analyzer(shape).IsValid()),
                       closed=bool(shells) and all(s.Closed() for s in shells), volume=float(props.Mass()),
-                      bbox=bbox)
+                      bbox=_bbox(shape))
+
+
+def _bbox(shape) -> np.ndarray:
+    """The optimal bounding box (2, 3) of a shape; NaN when it is void."""
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+
+    box = Bnd_Box()
+    BRepBndLib.AddOptimal_s(shape, box, False, False)
+    return (np.array([box.CornerMin().Coord(), box.CornerMax().Coord()]) if not box.IsVoid()
+            else np.full((2, 3), np.nan))
 
 
 # ---------------------------------------------------------------------------------------------
