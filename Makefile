@@ -18,7 +18,7 @@ $(STAMP): setup.cfg pyproject.toml
 
 demo: install
 	mkdir -p out
-	.venv/bin/csgfit examples/flange.ply -o out/tree.json --mesh out/flange.stl --png out/flange.png --threads $(THREADS)
+	.venv/bin/csgfit examples/flange.ply -o out/tree.json --mesh out/flange.stl --png out/flange.png --py out/flange.py --threads $(THREADS)
 
 # Everything (what CI runs), the 20 slowest tests listed at the end.
 test: install

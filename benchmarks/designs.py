@@ -41,6 +41,12 @@ WHAT = {"100155": "bracket: plate with slots, two bossed bores", "119129": "roll
         "127460": "conical shell", "132907": "handle with grip ridges", "142473": "housing, recessed panel",
         "24013": "shaft with a lever and lugs", "30419": "knurled knob (many ridges)",
         "44323": "stepped sleeve, splined bore, end slots", "47683": "rod with a groove", "85195": "flanged half-shell"}
+#: The repeated features of the patterned parts: what, copies. Counted on the B-rep (OpenCASCADE): faces of one
+#: type and area repeated around one axis (100155: 8 half-cylinder slot ends = 4 slots; 132907: 12 planar flute
+#: faces on the grip, 12 cylindrical scallops on its end knob; 30419: 24 ridge cylinders; 44323: 20 x 3 planar
+#: tooth faces in the bore, 7 x 3 faces of the end notches).
+PATTERNS = {"100155": [("slots", 4)], "132907": [("grip flutes", 12), ("end-knob scallops", 12)],
+            "30419": [("knurl ridges", 24)], "44323": [("bore teeth", 20), ("end notches", 7)]}
 
 
 def load_part(path: Path) -> dict:
@@ -71,6 +77,40 @@ def cloud(part: dict, setting: str):
     return scan.points, None
 
 
+def found_patterns(tree_json: Path) -> list[list]:
+    """What a fitted tree repeats: [kind, copies] per pattern node (kind "circular", "linear", "grid") and
+    ["body", m] per free-form supershape of at least 3 lobes (a many-tooth body holds its teeth as m)."""
+    import json
+
+    if not tree_json.is_file():
+        return []
+    out = []
+
+    def visit(node: dict) -> None:
+        if "op" in node:
+            if node.get("pattern"):
+                out.append([node["pattern"]["kind"], int(node["pattern"]["count"])])
+            for c in node["children"]:
+                visit(c)
+        elif node["type"] == "supershape" and round(node["params"]["m"]) >= 3:
+            out.append(["body", int(round(node["params"]["m"]))])
+
+    visit(json.loads(tree_json.read_text())["tree"])
+    return out
+
+
+def pattern_hits(part: str, found: list) -> list[bool]:
+    """Per true pattern of the part (PATTERNS), whether the fit repeats a feature that many times (each found
+    pattern counts for one true one)."""
+    left = [n for _, n in found]
+    hits = []
+    for _, n in PATTERNS.get(part, []):
+        hits.append(n in left)
+        if n in left:
+            left.remove(n)
+    return hits
+
+
 def diagnosis(row: dict, hull: dict) -> str:
     """What the fit is, in a few words: fallback / poor verdict, far from the hull, many primitives, a body."""
     fm = row.get("fit_metrics") or {}
@@ -91,6 +131,14 @@ def diagnosis(row: dict, hull: dict) -> str:
     if row.get("iou") is not None and row["iou"] < 0.9:
         why.append(f"IoU {row['iou']:.2f}")
     return "; ".join(why) or "ok"
+
+
+def _repeated(row: dict) -> str:
+    """``12 flutes: no; 24 ridges: yes (body 24)`` plus what else the fit repeats."""
+    true = PATTERNS.get(row["part"], [])
+    text = [f"{n} {what}: {'yes' if hit else 'no'}" for (what, n), hit in zip(true, row.get("pattern_hits") or [])]
+    other = [f"{k} {n}" for k, n in row.get("patterns") or []]
+    return "; ".join(text + ([f"fit: {', '.join(other)}"] if other else [])) or "-"
 
 
 def picture(parts: list[dict], fits: dict, path: Path) -> None:
@@ -159,6 +207,8 @@ def main() -> None:
             row = {"part": part["name"], "what": part["what"], "setting": setting, "points": len(pts),
                    **fit_fields(res), **evaluate_row(part["mesh"], res.get("mesh"), score_iou=True, points=pts)}
             row["status"], row["error"] = res["status"], res.get("error")
+            row["patterns"] = found_patterns(folder / f"{setting}.tree.json") if res["status"] == "ok" else []
+            row["pattern_hits"] = pattern_hits(part["name"], row["patterns"])
             hull = evaluate_row(part["mesh"], filtered_hull(pts), score_iou=True, points=pts)
             row["hull"] = {k: hull[k] for k in ("cd", "fscore", "iou")}
             row["diagnosis"] = diagnosis(row, hull)
@@ -180,27 +230,35 @@ def main() -> None:
                         "cd": mean("cd"), "fscore": mean("fscore"), "iou": mean("iou"),
                         "hull_cd": mean("cd", "hull"), "hull_iou": mean("iou", "hull"),
                         "median_s": statistics.median(secs) if secs else None,
+                        "patterns_true": sum(len(r["pattern_hits"]) for r in rs),
+                        "patterns_found": sum(sum(r["pattern_hits"]) for r in rs),
                         "fallbacks": sum(bool((r.get("fit_metrics") or {}).get("fallback")) for r in rs)})
-    header = ["setting", "parts", "CD_norm", "F@1%", "IoU", "hull CD", "hull IoU", "fallbacks", "median s"]
+    header = ["setting", "parts", "CD_norm", "F@1%", "IoU", "hull CD", "hull IoU", "fallbacks", "patterns found",
+              "median s"]
     body = [[s["setting"], str(s["n"]), fmt(s["cd"]), fmt(s["fscore"], ".3f"), fmt(s["iou"], ".3f"), fmt(s["hull_cd"]),
-             fmt(s["hull_iou"], ".3f"), str(s["fallbacks"]), fmt(s["median_s"], ".1f")] for s in summary]
+             fmt(s["hull_iou"], ".3f"), str(s["fallbacks"]), f"{s['patterns_found']} of {s['patterns_true']}",
+             fmt(s["median_s"], ".1f")] for s in summary]
     print("\n" + table(header, body))
     png = result_path(args.name, ".png")
     picture(parts, fits, png)
     path = write_result(args.name, {"config": {**vars(args), "settings": settings, "diag_mm": DIAG_MM,
                                                "points": N_POINTS}, "summary": summary,
                                     "rows": [{k: v for k, v in r.items() if k != "mesh"} for r in rows]})
-    per = ["part", "what", "setting", "prims", "kinds", "CD_norm", "IoU", "hull IoU", "verdict", "s", "diagnosis"]
+    per = ["part", "what", "setting", "prims", "kinds", "repeated (true: found)", "CD_norm", "IoU", "hull IoU",
+           "verdict", "s", "diagnosis"]
     per_body = [[r["part"], r["what"], r["setting"], fmt(r.get("n_prims")),
-                 ", ".join(f"{k} {n}" for k, n in Counter(r.get("kinds") or []).most_common()), fmt(r["cd"]),
-                 fmt(r["iou"], ".3f"),
+                 ", ".join(f"{k} {n}" for k, n in Counter(r.get("kinds") or []).most_common()),
+                 _repeated(r), fmt(r["cd"]), fmt(r["iou"], ".3f"),
                  fmt(r["hull"]["iou"], ".3f"), (r.get("fit_metrics") or {}).get("verdict", "-"),
                  fmt(r.get("wall_seconds"), ".1f"), r["diagnosis"]] for r in rows]
+    truth = "; ".join(f"{p}: " + ", ".join(f"{n} {what}" for what, n in v) for p, v in PATTERNS.items())
     md = result_path(args.name, ".md")
     md.write_text(relative_paths(
         f"# designs: Fusion 360 Gallery parts as scans\n\n`python benchmarks/designs.py`; {len(parts)} parts at a "
         f"{DIAG_MM:g} mm diagonal, {args.threads} threads; seconds are the subprocess's wall clock.\n\n"
-        + table(header, body, markdown=True) + "\n\n## parts\n\n" + table(per, per_body, markdown=True)
+        + table(header, body, markdown=True) + f"\n\nRepeated features (counted on the B-rep): {truth}. Found: a "
+        "pattern node or a free-form body with that many copies or lobes.\n\n## parts\n\n"
+        + table(per, per_body, markdown=True)
         + f"\n\n![true parts and fits]({png.name})\n"))
     print(f"wrote {path}, {md} and {png}")
 

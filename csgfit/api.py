@@ -110,6 +110,13 @@ class CSGFit:
         n_theta, n_phi = self.mesh_resolution
         return export_step(self.tree, path, **{"n_theta": n_theta, "n_phi": n_phi, **kwargs})
 
+    def to_script(self, path: str | os.PathLike):
+        """Write the tree as a build123d script that rebuilds the solid (dimensions and patterns in variables;
+        :mod:`csgfit.exchange.script`); returns the path."""
+        from .exchange.script import export_script
+
+        return export_script(self.tree, path)
+
     def to_report(self, path: str | os.PathLike, *, units: str | None = None, warnings=(),
                   timings: bool = False):
         """Write a self-contained HTML report of the fit (verdict, pictures, tree, metrics) atomically; returns
@@ -422,6 +429,8 @@ def _metrics(build, points, output, check, retried: bool) -> dict:
         "retried": retried,
         "verdict": m["completion"]["verdict"] if m.get("completion") else verdict(check, coverage, fallback),
         "snaps": m.get("snaps", 0), "design_intent": m.get("design_intent"),
+        "patterns": [{k: p[k] for k in ("kind", "count", "shape", "slots", "completed", "description") if k in p}
+                     for _, p in build.tree.patterns()],
         **({"completion": m["completion"]} if m.get("completion") else {}),
         **({"support_plane": m["support_plane"]} if m.get("support_plane") else {}),
     }

@@ -1,6 +1,6 @@
 """The ``csgfit`` command line (typer + rich).
 
-    csgfit SCAN -o tree.json [--mesh out.stl|ply|obj|glb] [--scad out.scad] [--png out.png]
+    csgfit SCAN -o tree.json [--mesh out.stl|ply|obj|glb] [--scad out.scad] [--py part.py] [--png out.png]
                              [--report out.html] [--pipeline NAME] [--seed N] [--threads N] [-v | -q]
     csgfit mesh tree.json -o out.stl
     csgfit make-scenes --n 50 --seed 0 --out DIR
@@ -175,6 +175,8 @@ def fit_command(
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="also write the solid (.stl, .ply, .obj, .glb, .off)"),
     scad: Optional[Path] = typer.Option(None, "--scad", help="also write an OpenSCAD program"),
     step: Optional[Path] = typer.Option(None, "--step", help="also write a STEP file of exact solids (.step)"),
+    script: Optional[Path] = typer.Option(None, "--py", help="also write a build123d script that rebuilds the "
+                                          "solid, dimensions and patterns in variables (.py)"),
     png: Optional[Path] = typer.Option(None, "--png", help="also render scan + fit views (.png)"),
     report: Optional[Path] = typer.Option(None, "--report", help="also write an HTML report: verdict, pictures, "
                                           "tree, metrics (.html)"),
@@ -197,7 +199,8 @@ def fit_command(
     """Fit a scan and write tree.json (and optional mesh / OpenSCAD / PNG / HTML report outputs)."""
     run = _run_of(ctx, verbose)
     _guard(run, lambda: _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet,
-                             strict, step, report, report_timings, snap=snap, time_budget=time_budget))
+                             strict, step, report, report_timings, snap=snap, time_budget=time_budget,
+                             script=script))
 
 
 @app.command("mesh")
@@ -352,18 +355,18 @@ def _invoke(args: list[str], run: _Run) -> int:
 # commands
 # ------------------------------------------------------------------------------------------------
 def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, quiet, strict=False, step=None,
-         report=None, report_timings=False, snap=None, time_budget=None):
+         report=None, report_timings=False, snap=None, time_budget=None, script=None):
     """The ``fit`` command's body: check the outputs, fit, write every output, summarise."""
     from .exceptions import FallbackError, ParameterError
 
     if report_timings and report is None:
         raise ParameterError("--report-timings needs --report")
-    _check_outputs(output, mesh=mesh, scad=scad, png=png, step=step, report=report)
+    _check_outputs(output, mesh=mesh, scad=scad, png=png, step=step, report=report, script=script)
     t0 = time.perf_counter()
     fit, notes = _fit_and_warn(scan, pipeline=pipeline, seed=seed, threads=threads, quiet=quiet, snap=snap,
                                time_budget=time_budget)
     writers = _writers(fit, scan, output, mesh=mesh, scad=scad, png=png, step=step, report=report,
-                       notes=notes, report_timings=report_timings)
+                       notes=notes, report_timings=report_timings, script=script)
     _write_and_warn(run, writers)
     if not quiet:
         _summary(fit, time.perf_counter() - t0, verbose)
@@ -372,13 +375,14 @@ def _fit(run, scan, output, mesh, scad, png, pipeline, seed, threads, verbose, q
                             f"outputs were written (--strict)")
 
 
-def _check_outputs(output, *, mesh, scad, png, step, report) -> None:
+def _check_outputs(output, *, mesh, scad, png, step, report, script=None) -> None:
     """Every output path writable, none named twice and each of a format we write: fail before minutes of work."""
     from ._atomic import check_output_path
     from .exceptions import OutputError
 
     outputs = [(output, "tree")] + [(p, kind) for p, kind in ((mesh, "mesh"), (scad, "scad"), (png, "png"),
-                                                             (step, "step"), (report, "report")) if p is not None]
+                                                             (step, "step"), (report, "report"),
+                                                             (script, "script")) if p is not None]
     dests = [check_output_path(p) for p, _ in outputs]
     if len(set(dests)) != len(dests):
         raise OutputError("two outputs name the same file; give each output its own path")
@@ -394,6 +398,10 @@ def _check_outputs(output, *, mesh, scad, png, step, report) -> None:
         from .report.html import REPORT_EXTENSIONS
 
         _check_extension(report, "report", REPORT_EXTENSIONS)
+    if script is not None:
+        from .exchange.script import SCRIPT_EXTENSIONS
+
+        _check_extension(script, "build123d script", SCRIPT_EXTENSIONS)
 
 
 def _check_extension(path: Path, what: str, extensions) -> None:
@@ -437,7 +445,7 @@ def _fit_and_warn(scan, *, pipeline, seed, threads, quiet, snap, time_budget=Non
     return fit, notes
 
 
-def _writers(fit, scan, output, *, mesh, scad, png, step, report, notes, report_timings):
+def _writers(fit, scan, output, *, mesh, scad, png, step, report, notes, report_timings, script=None):
     """(path, write(tmp path)) of every output asked for, the tree first."""
     writers: list[tuple[Path, Callable[[str], object]]] = [(output, fit.save)]
     if mesh is not None:
@@ -451,6 +459,10 @@ def _writers(fit, scan, output, *, mesh, scad, png, step, report, notes, report_
         writers.append((scad, lambda tmp: export_scad(fit.tree, tmp)))
     if step is not None:
         writers.append((step, lambda tmp: fit.to_step(tmp)))
+    if script is not None:
+        from .exchange.script import export_script
+
+        writers.append((script, lambda tmp: export_script(fit.tree, tmp, stem=script.stem)))
     if png is not None:
         from .report.render import render_fit
 
@@ -555,6 +567,8 @@ def _summary(fit, seconds, verbose):
     if done:  # a one-sided capture completed by one primitive (csgfit.api._completed)
         console.print(f"one-sided capture completed as a {done['kind']} explaining {100 * done['explained']:.0f} % "
                       f"of the points; assumed: {'; '.join(done['assumptions']) or 'nothing'}", highlight=False)
+    for p in m.get("patterns") or []:  # repeated features written as one pattern (csgfit.assemble.patterns)
+        console.print(f"pattern: {p['description']}", highlight=False)
     tries = m.get("attempts") or []
     if tries:  # a poor first fit was run again with other seeds (csgfit.api._best_of_seeds)
         kept = next((t for t in tries if t.get("kept")), tries[0])

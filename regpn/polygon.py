@@ -35,7 +35,9 @@ def _polygon_exponents(m: int) -> tuple[float, float]:
         n1, n2 = np.exp(x)
         return np.log(ss.superformula(theta, m, n1, n2, n2)) - target
 
-    sol = least_squares(residual, np.log([k * n, n]), bounds=(np.log([0.5, 0.5]), np.log([100.0, 100.0])))
+    lo, hi = np.log([0.5, 0.5]), np.log([100.0, 100.0])
+    x0 = np.clip(np.log([k * n, n]), lo + 1e-6, hi - 1e-6)  # many sides (m > 40): the start leaves the bounds
+    sol = least_squares(residual, x0, bounds=(lo, hi))
     n1, n2 = np.exp(sol.x)
     return float(n1), float(n2)
 

@@ -8,7 +8,10 @@ cylinders whose axes lie within 3 sigma (and a quarter of the smaller radius) sh
 cylinder and sphere radii within sigma (and 2 %) of each other take their point-weighted mean; (3b) round
 sections: a free shape whose section is round to 3 % becomes an exact circle; (4) grid:
 diameters, box edges and cylinder lengths, and along the scan's x, y, z the lower face of a box or cylinder, a
-cylinder's centre across its axis and a sphere's centre.
+cylinder's centre across its axis and a sphere's centre; (5) patterns: congruent sibling features on a line, a
+grid or a circle (:mod:`csgfit.assemble.patterns`, within 3 sigma of their slots) each move onto their exact slot
+as a copy of the pattern's best-supported member; :func:`snap_build` then writes every pattern whose members all
+ended exact as one pattern node and completes its unseen slots.
 
 Each is kept only when it costs less than the scan's noise: the scan points within ``max(3 sigma, spacing)`` of
 the tree belong to the primitive whose surface they lie on (CSG combination of exact signed distances), and a
@@ -83,6 +86,7 @@ class SnapResult:
     sigma: float
     max_cost: float
     angle_deg: float
+    patterns: tuple = ()
 
     @property
     def n_accepted(self) -> int:
@@ -129,8 +133,9 @@ def snap_tree(tree, points, *, noise_sigma: float, spacing: float, config: SnapC
             out = step(st.prims[k], grid)
             if out is not None:
                 st.propose(k, out[1], out[0])
+    patterns = _snap_patterns(st, 3.0 * sigma)
     return SnapResult(_with_primitives(tree, st.prims), tree, tuple(st.snaps), grid.step, sigma, st.budget,
-                      float(config.angle_deg))
+                      float(config.angle_deg), tuple(patterns))
 
 
 def snap_build(build, points, *, noise_sigma: float, spacing: float, config: SnapConfig, mesh_resolution,
@@ -147,7 +152,7 @@ def snap_build(build, points, *, noise_sigma: float, spacing: float, config: Sna
 
     t0 = time.perf_counter()
     if build.metrics.get("fallback"):
-        return replace(build, metrics={**build.metrics, "snaps": 0, "design_intent": None})
+        return replace(build, metrics={**build.metrics, "snaps": 0, "patterns": [], "design_intent": None})
     P = np.asarray(points, dtype=np.float64)
     diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
     cd0 = build.metrics["cd_scan"]
@@ -178,10 +183,37 @@ def snap_build(build, points, *, noise_sigma: float, spacing: float, config: Sna
             mesh, cd = evaluate(res)
             if cd is not None and cd <= limit:
                 break
-    metrics = {**build.metrics, "cd_scan": cd, "snaps": res.n_accepted,
-               "design_intent": {**res.report(), "cd_before": cd0}}
-    return replace(build, tree=res.tree, mesh=mesh, metrics=metrics,
+    tree, mesh, cd, patterns = _grouped(res, mesh, cd, P, limit, evaluate)
+    report = res.report()
+    if tree is not res.tree:  # primitive indices of the grouped tree (its pattern members side by side)
+        new = {id(p): i for i, p in enumerate(tree.primitives())}
+        where = [new[id(p)] for p in res.tree.primitives()]
+        report["snaps"] = [{**s, "primitive": where[s["primitive"]]} for s in report["snaps"]]
+    metrics = {**build.metrics, "cd_scan": cd, "snaps": res.n_accepted, "patterns": patterns,
+               "design_intent": {**report, "cd_before": cd0}}
+    return replace(build, tree=tree, mesh=mesh, metrics=metrics,
                    timings={**build.timings, "snap": time.perf_counter() - t0})
+
+
+def _grouped(res: SnapResult, mesh, cd, points, limit, evaluate):
+    """(tree, mesh, cd, pattern dicts): the snapped tree with its exact patterns as pattern nodes and its own mesh,
+    their unseen slots completed when the completed tree is a solid whose CD stays within ``limit`` (else
+    without); the ungrouped tree should the grouped one not mesh to a solid."""
+    from .patterns import group_patterns
+
+    if not res.patterns:
+        return res.tree, mesh, cd, []
+    tree, written = group_patterns(res.tree, list(res.patterns), points, 3.0 * res.sigma)
+    if not written:
+        return res.tree, mesh, cd, []
+    # the grouped tree's own mesh (the same solid, its booleans in another order): what re-meshing tree.json gives
+    m, c = evaluate(replace(res, tree=tree))
+    if any(p.completed for p in written) and (c is None or c > limit):
+        tree, written = group_patterns(res.tree, list(res.patterns))
+        m, c = evaluate(replace(res, tree=tree))
+    if c is None:
+        return res.tree, mesh, cd, []
+    return tree, m, c, [p.to_dict() for p in written]
 
 
 def design_grid(tree, grid: float):
@@ -296,6 +328,22 @@ def _snap_radii(st: "_State", sigma: float) -> None:
 
 #: A free shape's section whose radius varies by at most this fraction is offered as a circle.
 _ROUND_RIPPLE = 0.03
+
+
+def _snap_patterns(st: "_State", tol: float) -> list:
+    """Members of the patterns among the current primitives onto their exact slots; returns the patterns."""
+    from .patterns import find_patterns
+
+    found = find_patterns(_with_primitives(st.tree, st.prims), tol, st.weight)
+    for p in found:
+        for k, slot in zip(p.members, p.slots):
+            ideal = replace(p.member(slot), name=st.prims[k].name)
+            moved = float(np.linalg.norm(ideal.translation - st.prims[k].translation))
+            if moved <= 1e-9 * float(np.max(ideal.scale)) and np.allclose(ideal.matrix, st.prims[k].matrix,
+                                                                           rtol=0, atol=1e-12):
+                ideal = replace(ideal, translation=st.prims[k].translation, rotation=st.prims[k].rotation)
+            st.propose(k, ideal, f"{p.kind} pattern slot {slot} of {p.count} (moved {st.grid.text(moved)})")
+    return found
 
 
 def _snap_round_sections(st: "_State") -> None:

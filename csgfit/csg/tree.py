@@ -5,6 +5,10 @@ Nodes are integers. A leaf node carries ``primitive`` (:class:`~csgfit.csg.primi
 parent to its children and carry ``order`` (0, 1, ...): for ``difference`` the first child is the
 solid and the others are subtracted from it.
 
+A ``union`` node may also carry ``pattern``: its children are copies of one feature placed by a linear,
+grid or circular pattern (:mod:`csgfit.assemble.patterns`); the node is still the union of its children, the
+pattern is what exporters write as a loop and tree.json as the node's ``pattern`` entry.
+
 Trees are immutable values: the builders (:meth:`CSGTree.union`, ...) copy their operands into a new
 graph. Node ids are assigned in pre-order (root = 0), so equal trees have equal graphs.
 """
@@ -86,6 +90,17 @@ class CSGTree:
         return cls._combine("union", trees)
 
     @classmethod
+    def pattern_group(cls, members: Sequence["CSGTree | Primitive"], pattern: Mapping[str, Any]) -> "CSGTree":
+        """The union of a pattern's ``members`` (in pattern order) carrying ``pattern`` (a JSON-able dict: kind,
+        count, placement; see :mod:`csgfit.assemble.patterns`)."""
+        trees = [t if isinstance(t, CSGTree) else cls.leaf(t) for t in members]
+        if len(trees) < 2:
+            raise ParameterError(f"a pattern needs at least two members, got {len(trees)}")
+        if not isinstance(pattern, Mapping) or "kind" not in pattern:
+            raise ParameterError("a pattern must be a mapping with a 'kind'")
+        return cls._node("union", trees, dict(pattern))
+
+    @classmethod
     def difference(cls, a: "CSGTree | Primitive", *b: "CSGTree | Primitive") -> "CSGTree":
         """``a`` minus every tree in ``b``; no ``b`` returns ``a``."""
         return cls._combine("difference", (a, *b))
@@ -105,6 +120,10 @@ class CSGTree:
             children = [cls.from_dict(c) for c in d["children"]]
             if not children:
                 raise ParameterError(f"CSG {op} node has no children")
+            if d.get("pattern") is not None:
+                if op != "union":
+                    raise ParameterError(f"a pattern node must be a union, got {op!r}")
+                return cls.pattern_group(children, d["pattern"])
             return cls._node(op, children)
         fit = d.get("fit")
         return cls.leaf(Primitive.from_dict(d), FitStats.from_dict(fit) if fit is not None else None)
@@ -117,9 +136,9 @@ class CSGTree:
         return trees[0] if len(trees) == 1 else cls._node(op, trees)
 
     @classmethod
-    def _node(cls, op: str, children: Sequence["CSGTree"]) -> "CSGTree":
+    def _node(cls, op: str, children: Sequence["CSGTree"], pattern: Mapping[str, Any] | None = None) -> "CSGTree":
         g = nx.DiGraph()
-        g.add_node(0, op=op)
+        g.add_node(0, op=op, **({"pattern": pattern} if pattern is not None else {}))
         for order, child in enumerate(children):
             offset = g.number_of_nodes()
             g = nx.union(g, nx.relabel_nodes(child._graph, {n: n + offset for n in child._graph}))
@@ -144,6 +163,14 @@ class CSGTree:
         """The operation of an inner node; None for a leaf."""
         return self._graph.nodes[node].get("op")
 
+    def pattern(self, node: int) -> dict[str, Any] | None:
+        """The pattern a union node stands for (see :meth:`pattern_group`); None for every other node."""
+        return self._graph.nodes[node].get("pattern")
+
+    def patterns(self) -> list[tuple[int, dict[str, Any]]]:
+        """(node, pattern) of every pattern node, in pre-order."""
+        return [(n, self.pattern(n)) for n in self._preorder() if self.pattern(n) is not None]
+
     def children(self, node: int) -> list[int]:
         """Child ids of ``node`` in their ``order``."""
         g = self._graph
@@ -154,7 +181,7 @@ class CSGTree:
         if self.is_leaf(node):
             attrs = self._graph.nodes[node]
             return CSGTree.leaf(attrs["primitive"], attrs["fit"])
-        return CSGTree._node(self.op(node), [self.subtree(c) for c in self.children(node)])
+        return CSGTree._node(self.op(node), [self.subtree(c) for c in self.children(node)], self.pattern(node))
 
     def leaves(self) -> list[int]:
         """Leaf ids in pre-order (left to right)."""
@@ -265,7 +292,10 @@ class CSGTree:
             if attrs["fit"] is not None:
                 d["fit"] = attrs["fit"].to_dict()
             return d
-        return {"op": attrs["op"], "children": [self.to_dict(c) for c in self.children(node)]}
+        out = {"op": attrs["op"], "children": [self.to_dict(c) for c in self.children(node)]}
+        if attrs.get("pattern") is not None:
+            out["pattern"] = attrs["pattern"]
+        return out
 
     def expression(self, node: int = 0) -> str:
         """Compact text form, e.g. ``difference(box, union(cylinder, cylinder))``."""
@@ -287,7 +317,7 @@ class CSGTree:
         if "primitive" in x:
             return x["primitive"] == y["primitive"] and x["fit"] == y["fit"]
         ca, cb = self.children(a), other.children(b)
-        return x["op"] == y["op"] and len(ca) == len(cb) and all(self._same(other, i, j) for i, j in zip(ca, cb))
+        return x["op"] == y["op"] and x.get("pattern") == y.get("pattern") and len(ca) == len(cb) and all(self._same(other, i, j) for i, j in zip(ca, cb))
 
     __hash__ = None  # mutable-looking container semantics; compare with ==
 

@@ -5,6 +5,7 @@ Every file is written atomically through :mod:`csgfit._atomic`.
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -82,6 +83,12 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
     (local-frame) supershape mesh at ``n_theta`` x ``n_phi`` and ``<name>_pose`` = ``[R diag(s) | t]``.
     OpenSCAD wants faces listed clockwise when seen from outside, so the outward (counter-clockwise)
     winding of the mesh is reversed. ``$fn = n_theta`` sets the facets OpenSCAD renders circles with.
+
+    A pattern node (:meth:`~csgfit.csg.tree.CSGTree.pattern`) is one module, its first member's, called in a
+    ``for`` loop over the pattern's slots: ``pattern_<k>_count`` / ``_angle`` (degrees) / ``_axis`` /
+    ``_centre`` for a circular pattern, ``_count`` / ``_pitch`` for a linear one, ``_rows`` / ``_columns`` /
+    ``_pitch_row`` / ``_pitch_column`` for a grid; the loop runs over every slot when all are filled, else over
+    ``pattern_<k>_slots``. Changing a count, a pitch or the feature's dimensions changes every copy.
     """
     if isinstance(tree, Primitive):
         tree = CSGTree.leaf(tree)
@@ -90,6 +97,8 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
     prims = tree.primitives()
     kinds = [exact_kind(p) if parametric else None for p in prims]
     names = [_scad_name(p, k, i) for i, (p, k) in enumerate(zip(prims, kinds), 1)]
+    copies = {c for n, _ in tree.patterns() for c in tree.children(n)[1:]}  # drawn by their pattern's loop
+    drawn = [n not in copies for n in tree.leaves()]
     n_exact = sum(k is not None for k in kinds)
     decimals = length_decimals(prims)
     lines = [f"// csgfit CSG tree: {tree.expression()}",
@@ -97,9 +106,13 @@ def scad_program(tree: "CSGTree | Primitive", *, parametric: bool = True, n_thet
              f"{len(prims) - n_exact} polyhedron (supershape meshed at {n_theta} x {n_phi}); "
              "lengths in the scan's units",
              f"$fn = {int(n_theta)};", ""]
-    for prim, kind, name in zip(prims, kinds, names):
-        lines += _scad_module(prim, kind, name, decimals, n_theta, n_phi) + [""]
-    _scad_node(tree, tree.root, 0, lines, iter(names))
+    for prim, kind, name, draw in zip(prims, kinds, names, drawn):
+        if draw:
+            lines += _scad_module(prim, kind, name, decimals, n_theta, n_phi) + [""]
+    patterns = {n: k for k, (n, _) in enumerate(tree.patterns(), 1)}
+    for n, k in patterns.items():
+        lines += _scad_pattern_vars(tree.pattern(n), f"pattern_{k}") + [""]
+    _scad_node(tree, tree.root, 0, lines, iter(names), patterns)
     return "\n".join(lines) + "\n"
 
 
@@ -122,15 +135,58 @@ def _as_trimesh(obj: Any, n_theta: int, n_phi: int):
                          f"got {type(obj).__name__}")
 
 
-def _scad_node(tree: CSGTree, node: int, level: int, out: list[str], names) -> None:
+def _scad_node(tree: CSGTree, node: int, level: int, out: list[str], names, patterns: dict) -> None:
     pad = "  " * level
     if tree.is_leaf(node):
         out.append(pad + f"{next(names)}();")
         return
+    if node in patterns:
+        name = next(names)
+        for _ in tree.children(node)[1:]:
+            next(names)
+        out += [pad + line for line in _scad_pattern_loop(tree.pattern(node), f"pattern_{patterns[node]}", name)]
+        return
     out.append(pad + f"{tree.op(node)}() {{")
     for child in tree.children(node):
-        _scad_node(tree, child, level + 1, out, names)
+        _scad_node(tree, child, level + 1, out, names, patterns)
     out.append(pad + "}")
+
+
+def _scad_pattern_vars(pattern: dict, var: str) -> list[str]:
+    """Comment and variables of a pattern node (see :func:`scad_program`)."""
+    lines = [f"// {pattern['description']}"]
+    kind, slots, shape = pattern["kind"], pattern["slots"], pattern["shape"]
+    if kind == "circular":
+        lines += [f"{var}_count = {int(shape[0])};", f"{var}_angle = {_scad_num(pattern['angle_deg'])};",
+                  f"{var}_axis = {_scad_vec(pattern['axis'])};", f"{var}_centre = {_scad_vec(pattern['origin'])};"]
+    elif kind == "linear":
+        lines += [f"{var}_count = {int(shape[0])};", f"{var}_pitch = {_scad_vec(pattern['pitch'][0])};"]
+    else:
+        lines += [f"{var}_rows = {int(shape[0])};", f"{var}_columns = {int(shape[1])};",
+                  f"{var}_pitch_row = {_scad_vec(pattern['pitch'][0])};",
+                  f"{var}_pitch_column = {_scad_vec(pattern['pitch'][1])};"]
+    if len(slots) < int(np.prod(shape)):
+        cells = slots if kind != "grid" else [list(divmod(int(s), int(shape[1]))) for s in slots]
+        lines.append(f"{var}_slots = {json.dumps(cells)};  // the filled slots")
+    return lines
+
+
+def _scad_pattern_loop(pattern: dict, var: str, module: str) -> list[str]:
+    """The ``for`` loop calling the pattern's first member ``module`` at every slot."""
+    kind, slots, shape = pattern["kind"], pattern["slots"], pattern["shape"]
+    full = len(slots) == int(np.prod(shape))
+    first = int(slots[0])
+    if kind == "grid":
+        r0, c0 = divmod(first, int(shape[1]))
+        head = (f"for (r = [0 : {var}_rows - 1], c = [0 : {var}_columns - 1])" if full
+                else f"for (rc = {var}_slots) let (r = rc[0], c = rc[1])")
+        return [head, f"  translate((r - {r0}) * {var}_pitch_row + (c - {c0}) * {var}_pitch_column) {module}();"]
+    head = f"for (i = [0 : {var}_count - 1])" if full else f"for (i = {var}_slots)"
+    k = f"(i - {first})" if first else "i"
+    if kind == "linear":
+        return [head, f"  translate({k} * {var}_pitch) {module}();"]
+    return [head, f"  translate({var}_centre) rotate(a = {k} * {var}_angle, v = {var}_axis) "
+                  f"translate(-{var}_centre) {module}();"]
 
 
 def _scad_name(prim: Primitive, kind: str | None, index: int) -> str:

@@ -30,7 +30,7 @@ __all__ = ["body_indices", "without_bosses", "orthogonal_planes_only", "flat_cap
 
 _ALIGNED = np.cos(np.radians(10.0))  # |n . a| above: a cap normal
 _ACROSS = np.sin(np.radians(10.0))  # |n . a| below: a side normal
-_MIN_HARMONIC, _MAX_HARMONIC = 3, 24
+_MIN_HARMONIC, _MAX_HARMONIC = 3, 64  # sprockets, knurls and splines have 20-40 teeth; 360 bins resolve 64
 _PRISM_SHARE = 0.8  # below this share of aligned / across normals the axis is sought as a revolution axis
 _FLAT_PROFILE = 100.0  # a prism's profile exponents (the refinement's bound)
 _SAME_DIRECTION, _PERPENDICULAR = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))  # orthogonal_planes_only
@@ -193,7 +193,7 @@ def _revolution_axis(points, normals) -> np.ndarray | None:
 
 
 def symmetry_count(points, normals, frame) -> tuple[int, float, float]:
-    """(m, phase, strength): the dominant harmonic k in [3, 24] of the side points' radius r(θ) about the frame's
+    """(m, phase, strength): the dominant harmonic k in [3, 64] of the side points' radius r(θ) about the frame's
     z axis (:func:`radius_profile`), the angle of its first maximum, and its amplitude over the mean radius.
     m = 0 when no harmonic stands out (a round body)."""
     return dominant_harmonic(radius_profile(points, normals, frame))

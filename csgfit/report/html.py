@@ -63,6 +63,8 @@ _METRIC_NOTES = {
                   "its tolerance, what it assumes of the unseen side, the verdict of the tree it replaced",
     "notes": "what a stage went on without, and why",
     "snaps": "design-intent snaps kept",
+    "patterns": "features repeated in a linear, grid or circular pattern, each one pattern node of the tree: kind, "
+                "slot count, the slots filled, those completed where the scan saw nothing",
     "design_intent": "every design-intent snap with its cost (- when snapping is off)",
 }
 _STYLE = """body{font-family:sans-serif;margin:2em;color:#222;max-width:80em}
@@ -237,8 +239,11 @@ def _tree_table(tree, units: str | None) -> str:
             kids = tree.children(node)
             what = f"the first minus the other {len(kids) - 1}" if tree.op(node) == "difference" else \
                 f"{len(kids)} operands"
-            rows.append([f"<span class=\"op\" style=\"{pad}\">{_e(tree.op(node))}</span>", _e(what), "", "", "", "",
-                         ""])
+            pattern = tree.pattern(node)
+            op = tree.op(node) if pattern is None else "pattern"
+            if pattern is not None:  # one feature repeated (csgfit.assemble.patterns)
+                what = f"{pattern['description']}: {len(kids)} copies of one feature"
+            rows.append([f"<span class=\"op\" style=\"{pad}\">{_e(op)}</span>", _e(what), "", "", "", "", ""])
             for child in kids:
                 visit(child, depth + 1)
             return

@@ -106,10 +106,11 @@ def _fit_figure(points, mesh, views: int, max_points: int, seed: int, title: str
     return fig
 
 
-def shaded_image(mesh, azim: float, elev: float, lo=None, hi=None, size: int = _PIXELS) -> np.ndarray:
+def shaded_image(mesh, azim: float, elev: float, lo=None, hi=None, size: int = _PIXELS,
+                 face_rgb: np.ndarray | None = None) -> np.ndarray:
     """An RGB image (size, size, 3) in [0, 1] of the mesh ray-cast from the direction (``azim``, ``elev``)
     in degrees, as matplotlib's ``view_init`` names it, framing the box [lo, hi] (default: the mesh's bounds);
-    headlight shading on a white background."""
+    headlight shading on a white background; ``face_rgb`` (F, 3): a colour per face instead of the fit's."""
     import open3d as o3d
 
     from ..geometry import raycasting_scene
@@ -133,7 +134,8 @@ def shaded_image(mesh, azim: float, elev: float, lo=None, hi=None, size: int = _
     d = rays.numpy()[..., 3:]
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     light = np.abs(np.einsum("ijk,ijk->ij", hit["primitive_normals"].numpy(), d))
-    image[ok] = (0.25 + 0.75 * light[ok])[:, None] * _FIT_RGB + 0.08
+    rgb = _FIT_RGB if face_rgb is None else np.asarray(face_rgb, float)[hit["primitive_ids"].numpy()[ok].astype(np.int64)]
+    image[ok] = (0.25 + 0.75 * light[ok])[:, None] * rgb + 0.08
     return np.clip(image[::-1, ::-1], 0.0, 1.0)  # open3d's pixel rows and columns run opposite to an image's
 
 

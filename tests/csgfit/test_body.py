@@ -37,6 +37,15 @@ def test_star_and_gear_counts_and_a_round_body_has_none():
     assert symmetry_count(pts, nrm, extrusion_frame(pts, nrm)[0])[0] == 0
 
 
+@pytest.mark.parametrize("m", [30, 40, 64])
+def test_many_tooth_bodies_give_their_tooth_count(m):
+    """A 30- / 40- / 64-tooth gear: the harmonic reaches past the regressor's classes (m <= 24)."""
+    _, pts, nrm = _body_points([m, 20, 8, 8, 4, 100, 100, 100, 1, 1], [20.0, 20.0, 5.0], n=12000)
+    assert symmetry_count(pts, nrm, extrusion_frame(pts, nrm)[0])[0] == m
+    res, info = fit_body(pts, nrm)  # one body of m teeth (measured rmse 0.3-0.5 % of the radius at m = 30, 40)
+    assert res.primitive.shape[0] == m and info["symmetry_m"] == m and res.stats.rmse < 0.01 * 20.0
+
+
 def test_fit_body_finds_m_from_the_harmonic_alone():
     """m = 12 without any regressor: the symmetry start wins; measured rmse 0.02 % of the diagonal."""
     prim, pts, nrm = _body_points(polygon_params(12), [20.0, 20.0, 6.0])
