@@ -44,6 +44,9 @@ MAX_GROUP = 48
 MAX_SLOTS = 120
 #: Relative tolerance of congruence: dimensions and the orientation tensor.
 _SHAPE_TOL = 0.06
+#: A member's centre may lie this fraction of the feature's smallest half-extent from its slot (at least the
+#: caller's ``tol``): fitted features carry more error than the scan's noise (a slot fitted as a hole).
+_REL_TOL = 0.05
 #: Axes within this angle (degrees) of a primitive's or the scan's axis take that axis exactly.
 _AXIS_DEG = 2.0
 
@@ -151,19 +154,21 @@ def sibling_groups(tree) -> list:
 def find_patterns(tree, tol: float, weights=None) -> list:
     """Patterns among the congruent siblings of ``tree`` (see the module docstring); ``tol``: how far (scan units)
     a member's centre may lie from its slot; ``weights``: scan points per primitive (pre-order), for the
-    reference member. Largest patterns first within each group."""
+    reference member. Within a group of congruent siblings the tolerance is at least 5 % of their smallest
+    half-extent. Largest patterns first within each group."""
     prims = tree.primitives()
     w = np.ones(len(prims)) if weights is None else np.asarray(weights, float)
     axes = _axes(prims)
     found = []
     for group, subtracted in sibling_groups(tree):
         left = list(group)[:MAX_GROUP]
+        tol_g = max(tol, _REL_TOL * min(float(np.min(prims[k].scale)) for k in left))
         while len(left) >= MIN_MEMBERS:
-            best = _best(left, prims, tol, axes)
+            best = _best(left, prims, tol_g, axes)
             if best is None:
                 break
             kind, members, slots = best
-            pattern = _fit(kind, members, slots, prims, w, tol, axes)
+            pattern = _fit(kind, members, slots, prims, w, tol_g, axes)
             if pattern is None:
                 break
             found.append(replace(pattern, subtracted=subtracted))
