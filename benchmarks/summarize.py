@@ -216,7 +216,11 @@ def _designs(d: dict) -> list[list[str]]:
     return [[f"{n} Fusion 360 Gallery parts (scanner clouds at a 100 mm diagonal), "
              + " / ".join(labels[k] for k in shown) + ": CD_norm / IoU",
              ", ".join(f"{cd(by[k]['cd'])} / {f3(by[k]['iou'])}" for k in shown),
-             "filtered convex hull " + ", ".join(f"{cd(by[k]['hull_cd'])} / {f3(by[k]['hull_iou'])}" for k in shown)]]
+             "filtered convex hull " + ", ".join(f"{cd(by[k]['hull_cd'])} / {f3(by[k]['hull_iou'])}" for k in shown)]] + (
+        [[f"the same parts: repeated features (counted on their B-rep) found as a pattern or body of that count, "
+          + " / ".join(labels[k] for k in shown),
+          ", ".join(f"{by[k]['patterns_found']} of {by[k]['patterns_true']}" for k in shown), "-"]]
+        if all("patterns_true" in by[k] for k in shown) else [])
 
 
 # result name -> its rows, in the table's order
