@@ -150,6 +150,11 @@ def command_line(argv: list[str] | None = None) -> str:
     return shlex.join(["python", script, *(relative_paths(a) for a in argv[1:])])
 
 
+#: The commit a benchmark run started from (taken when this module is imported, so that the run's own outputs, a
+#: picture or a result file written before the last one, do not mark it dirty).
+RUN_COMMIT = commit_id()
+
+
 def write_result(name: str, payload: dict, *, partial: bool | None = None) -> Path:
     """Write ``benchmarks/results/<name>.json`` (``<name>_partial.json`` for a partial run) and return its path.
 
@@ -163,7 +168,7 @@ def write_result(name: str, payload: dict, *, partial: bool | None = None) -> Pa
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = result_path(name)
     doc = relative_paths({"benchmark": name, "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                          "commit": commit_id(), "command": command_line(), "machine_class": machine_class(),
+                          "commit": RUN_COMMIT, "command": command_line(), "machine_class": machine_class(),
                           "machine": machine_info(), "partial": is_partial(),
                           **({"partial_reasons": list(_PARTIAL_REASONS)} if is_partial() else {}), **payload})
     tmp = path.with_suffix(".json.tmp")

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import commit_id, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
+from _common import RUN_COMMIT, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import fmt, table  # noqa: E402
 
 KINDS = ("plate_holes", "flange", "l_bracket", "block_pocket", "pipe_tee", "shaft_collar")
@@ -212,7 +212,7 @@ def main() -> None:
               "scenes": [r["scene"] for r in rows if r["variant"] == "clean"]}
     path = write_result(args.name, {"config": config, "summary": summary, "rows": rows})
     md = ["# Design intent (snapping) on synthetic scenes drawn on a grid", "",
-          f"Commit `{commit_id()}`. Config: `{relative_paths(config)}`", "",
+          f"Commit `{RUN_COMMIT}`. Config: `{relative_paths(config)}`", "",
           "Median absolute errors in mm against the ground truth; `before`: `assemble.snap: false`, `after`: "
           "true (same scan, same seed). `after / sigma`: the larger of the two medians after snapping over the "
           "median true noise sigma (goal <= 0.5 on the noisy scans). `CD`: the tree's scan CD (mean; `CD worse`: "
