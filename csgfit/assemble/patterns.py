@@ -72,6 +72,7 @@ class Pattern:
     base: Primitive
     subtracted: bool = False
     completed: tuple = field(default=())
+    on_axis: bool = False
 
     @property
     def count(self) -> int:
@@ -123,6 +124,19 @@ class Pattern:
             out["pitch"] = [[float(v) for v in p] for p in self.pitch]
         return out
 
+    def evident(self, slots=None) -> bool:
+        """Whether ``slots`` (default: the members') are evidence of the pattern: a grid needs four members over
+        two rows and two columns (any three points are three corners of some parallelogram), a circle four, or
+        three on a circle of three slots or about an axis of the tree (any isosceles triple lies on some circle
+        at equal steps), a line three."""
+        slots = list(self.slots if slots is None else slots)
+        if self.kind == "grid":
+            cells = [self.slot_index(v) for v in slots]
+            return len(slots) >= 4 and len({r for r, _ in cells}) >= 2 and len({c for _, c in cells}) >= 2
+        if self.kind == "circular":
+            return len(slots) >= 4 or (len(slots) == 3 and (self.count == 3 or self.on_axis))
+        return len(slots) >= MIN_MEMBERS
+
     def child_slots(self) -> list:
         """Slots of the pattern node's children: the members' and the completed ones, in slot order."""
         return sorted(set(self.slots) | set(self.completed))
@@ -169,7 +183,7 @@ def find_patterns(tree, tol: float, weights=None) -> list:
                 break
             kind, members, slots = best
             pattern = _fit(kind, members, slots, prims, w, tol_g, axes)
-            if pattern is None:
+            if pattern is None or not pattern.evident():
                 break
             found.append(replace(pattern, subtracted=subtracted))
             left = [k for k in left if k not in members]
@@ -187,9 +201,9 @@ def group_patterns(tree, patterns: list, points=None, tol: float = 0.0):
     written, node_of = [], {}
     for p in patterns:
         exact = [k for k, s in zip(p.members, p.slots) if _same(prims[k], p.member(s))]
-        if len(exact) < MIN_MEMBERS:
-            continue
         slots = tuple(s for k, s in zip(p.members, p.slots) if k in exact)
+        if not p.evident(slots):  # members whose snap was refused are not copies: too few may be left
+            continue
         p = replace(p, members=tuple(exact), slots=slots)
         if points is not None and p.subtracted:
             p = replace(p, completed=tuple(_unseen_slots(p, points, tol)))
@@ -528,9 +542,10 @@ def _fit_circle(members, slots, normal, step, C, prims, ref, tol, axes):
                 and np.linalg.norm(np.cross(centre - p, a)) <= tol:
             axis = a * np.sign(float(a @ normal))
             centre = p + float((centre - p) @ a) * a
+            on_axis = True
             break
     else:
-        axis = _snapped_direction(normal, axes)
+        axis, on_axis = _snapped_direction(normal, axes), False
     centre = centre + float((C - centre).mean(0) @ axis) * axis  # in the plane of the members' mean height
     n_full = int(round(2 * np.pi / step))
     whole = abs(n_full * step - 2 * np.pi) <= 2 * tol / max(float(np.linalg.norm(C[0] - centre)), 1e-12) * n_full
@@ -558,7 +573,7 @@ def _fit_circle(members, slots, normal, step, C, prims, ref, tol, axes):
     if shape[0] > MAX_SLOTS or step <= 0:
         return None
     return Pattern("circular", tuple(members), tuple(int(x) for x in slots), shape, centre, axis, float(step),
-                   radius, (e,), ref, prims[ref])
+                   radius, (e,), ref, prims[ref], on_axis=on_axis)
 
 
 def _same(a: Primitive, b: Primitive) -> bool:

@@ -76,6 +76,19 @@ def test_a_grid_a_row_and_no_pattern():
     assert find_patterns(mixed, tol=0.1) == []
 
 
+def test_too_few_exact_members_are_no_pattern_node():
+    """A grid whose fourth member's snap was refused: three corners prove nothing (any three points are three
+    corners of some parallelogram), so no pattern node; a full grid of four is one."""
+    res = _snapped(_plate_grid(rows=2, cols=2, jitter=0.01), _scan(_plate_grid(rows=2, cols=2)))
+    (p,) = res.patterns
+    assert p.kind == "grid" and p.evident() and not p.evident(p.slots[:3])
+    assert group_patterns(res.tree, [p])[0].patterns()
+    k = p.members[-1]
+    undone = res.undo([k], "cost")  # as if its snap had cost too much
+    tree, written = group_patterns(undone.tree, [p])
+    assert written == [] and not tree.patterns()
+
+
 def test_radial_slots_turn_with_the_pattern():
     boxes = [Primitive.box((20 * math.cos(a), 20 * math.sin(a), 3), (8, 2, 8),
                            trimesh.transformations.rotation_matrix(a, (0, 0, 1))[:3, :3]) for a in np.arange(5) * 2 * math.pi / 5]
