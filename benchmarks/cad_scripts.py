@@ -58,6 +58,10 @@ def check(tree_path: Path, out: Path, timeout: float) -> dict:
         return manifold3d.Manifold(manifold3d.Mesh(np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)))
 
     a, b = manifold(trimesh.load(stl, force="mesh")), manifold(mesh)
+    if a.status() != manifold3d.Error.NoError or a.is_empty():  # the STL is no closed manifold: no XOR
+        return {**row, "ok": True, "script_volume": volume, "mesh_volume": float(mesh.volume),
+                "rel_volume_diff": volume / float(mesh.volume) - 1.0, "xor_share": None,
+                "error": f"its STL is not a closed manifold ({a.status().name})"}
     xor = (a - b).volume() + (b - a).volume()
     return {**row, "ok": True, "script_volume": volume, "mesh_volume": float(mesh.volume),
             "rel_volume_diff": volume / float(mesh.volume) - 1.0, "xor_share": xor / float(mesh.volume)}
@@ -83,11 +87,12 @@ def main() -> None:
               f"xor {fmt(row.get('xor_share'), '.2e')}  {fmt(row.get('seconds'), '.1f')} s", flush=True)
     ok = [r for r in rows if r["ok"]]
     within = [r for r in ok if abs(r["rel_volume_diff"]) <= 0.01]
+    xors = [r["xor_share"] for r in ok if r["xor_share"] is not None]
     summary = {"n": len(rows), "ran": len(ok), "within_1pct": len(within),
                "median_abs_rel_volume_diff": statistics.median(abs(r["rel_volume_diff"]) for r in ok) if ok else None,
                "max_abs_rel_volume_diff": max(abs(r["rel_volume_diff"]) for r in ok) if ok else None,
-               "median_xor_share": statistics.median(r["xor_share"] for r in ok) if ok else None,
-               "max_xor_share": max(r["xor_share"] for r in ok) if ok else None,
+               "median_xor_share": statistics.median(xors) if xors else None,
+               "max_xor_share": max(xors) if xors else None, "n_xor": len(xors),
                "median_seconds": statistics.median(r["seconds"] for r in ok) if ok else None,
                "n_patterns": sum(r["patterns"] for r in rows)}
     path = write_result(NAME, {"config": vars(args), "summary": summary, "rows": rows})
@@ -100,7 +105,7 @@ def main() -> None:
             f"`python benchmarks/cad_scripts.py` on the trees of `python benchmarks/designs.py`: {s['ran']} of "
             f"{s['n']} scripts ran; {s['within_1pct']} rebuild their tree's volume within 1 % (median |dV| "
             f"{fmt(s['median_abs_rel_volume_diff'], '.2e')}, max {fmt(s['max_abs_rel_volume_diff'], '.2e')}; "
-            f"symmetric difference with the tree's mesh: median {fmt(s['median_xor_share'], '.2e')}, max "
+            f"symmetric difference with the tree's mesh over the {s['n_xor']} closed STL files: median {fmt(s['median_xor_share'], '.2e')}, max "
             f"{fmt(s['max_xor_share'], '.2e')} of the volume); median {fmt(s['median_seconds'], '.1f')} s per "
             f"script.\n\n" + table(header, body, markdown=True) + "\n")
     md = result_path(NAME, ".md")

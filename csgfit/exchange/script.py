@@ -83,7 +83,7 @@ def grid(feature, pitch_row, pitch_column, cells, first=(0, 0)):
 
 _SUPERSHAPE = '''
 
-def supershape(m, n1, n2, n3, M, N1, N2, N3, a, b, size, n_theta=96, n_phi=48):
+def supershape(m, n1, n2, n3, M, N1, N2, N3, a, b, size, n_theta=128, n_phi=64):
     """The supershape solid r1(theta) r2(phi) (superformula r(t) = (|cos(m t / 4) / a|^n2 +
     |sin(m t / 4) / b|^n3)^(-1 / n1)) with half-extents ``size``, bounded by one B-spline surface through its
     (theta, phi) grid, periodic in theta and closed at the poles."""
