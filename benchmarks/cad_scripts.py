@@ -51,7 +51,8 @@ def check(tree_path: Path, out: Path, timeout: float) -> dict:
     if run.returncode != 0:
         lines = [line for line in run.stderr.strip().splitlines() if line.strip()]
         return {**row, "error": (lines[-1] if lines else f"exit {run.returncode}")[:300]}
-    volume = float(run.stdout.split("volume")[-1])
+    volume = float(run.stdout.splitlines()[0].split("volume")[-1])
+    row["warned"] = "warning" in run.stdout  # the script's own check against the fit's volume
     mesh = mesh_of(tree, n_theta=256, n_phi=128)
 
     def manifold(m):
@@ -94,12 +95,14 @@ def main() -> None:
                "median_xor_share": statistics.median(xors) if xors else None,
                "max_xor_share": max(xors) if xors else None, "n_xor": len(xors),
                "median_seconds": statistics.median(r["seconds"] for r in ok) if ok else None,
-               "n_patterns": sum(r["patterns"] for r in rows)}
+               "n_patterns": sum(r["patterns"] for r in rows), "warned": sum(bool(r.get("warned")) for r in rows),
+               "off_and_unwarned": sum(r["ok"] and abs(r["rel_volume_diff"]) > 0.01 and not r.get("warned")
+                                       for r in rows)}
     path = write_result(NAME, {"config": vars(args), "summary": summary, "rows": rows})
-    header = ["tree", "prims", "patterns", "free-form", "ran", "rel dV", "xor / V", "s", "error"]
+    header = ["tree", "prims", "patterns", "free-form", "ran", "rel dV", "xor / V", "warned", "s", "error"]
     body = [[Path(r["tree"]).parent.name + "/" + Path(r["tree"]).name, fmt(r["n_prims"]), fmt(r["patterns"]),
              fmt(r["free_form"]), fmt(r["ok"]), fmt(r.get("rel_volume_diff"), "+.2e"), fmt(r.get("xor_share"), ".2e"),
-             fmt(r.get("seconds"), ".1f"), r["error"] or ""] for r in rows]
+             fmt(r.get("warned")), fmt(r.get("seconds"), ".1f"), r["error"] or ""] for r in rows]
     s = summary
     text = (f"# {NAME}: build123d scripts of the fits, run in a fresh interpreter\n\n"
             f"`python benchmarks/cad_scripts.py` on the trees of `python benchmarks/designs.py`: {s['ran']} of "
@@ -107,7 +110,8 @@ def main() -> None:
             f"{fmt(s['median_abs_rel_volume_diff'], '.2e')}, max {fmt(s['max_abs_rel_volume_diff'], '.2e')}; "
             f"symmetric difference with the tree's mesh over the {s['n_xor']} closed STL files: median {fmt(s['median_xor_share'], '.2e')}, max "
             f"{fmt(s['max_xor_share'], '.2e')} of the volume); median {fmt(s['median_seconds'], '.1f')} s per "
-            f"script.\n\n" + table(header, body, markdown=True) + "\n")
+            f"script; {s['warned']} scripts warned that their solid is off the fit's volume, "
+            f"{s['off_and_unwarned']} were off without a warning.\n\n" + table(header, body, markdown=True) + "\n")
     md = result_path(NAME, ".md")
     md.write_text(relative_paths(text))
     print(f"\n{text}\nwrote {path} and {md}")

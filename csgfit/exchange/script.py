@@ -14,7 +14,9 @@ A pattern node (:mod:`csgfit.assemble.patterns`) is its feature's function calle
 ``pattern_1_count`` or the hole's radius and every copy follows.
 
 ``python part.py [out.step|out.stl]`` writes the solid (default: the script's name with ``.step``) and prints
-its volume. The script needs ``build123d`` (``pip install build123d``); writing it needs nothing.
+its volume (adaptive integration, as :func:`csgfit.exchange.step.solid_check`), with a warning when that is more
+than 1 % off the fitted tree's (``FIT_VOLUME``: OpenCASCADE's booleans can fail on free-form faces; the STEP
+export checks and repairs its solid, the script does not). The script needs ``build123d`` (``pip install build123d``); writing it needs nothing.
 """
 from __future__ import annotations
 
@@ -74,6 +76,17 @@ def linear(feature, pitch, slots, first=0):
     return [Pos(*(Vector(*pitch) * (i - first))) * feature() for i in slots]
 
 
+def volume(shape):
+    """The solid's volume by adaptive integration (a fixed Gauss rule errs by percents on B-spline faces that
+    booleans trimmed)."""
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    props = GProp_GProps()
+    BRepGProp.VolumeProperties_s(shape.wrapped, props, 1e-6)
+    return props.Mass()
+
+
 def grid(feature, pitch_row, pitch_column, cells, first=(0, 0)):
     """Copies of ``feature()`` moved by (r - r0) * ``pitch_row`` + (c - c0) * ``pitch_column``, (r, c) in
     ``cells``."""
@@ -124,11 +137,16 @@ def supershape(m, n1, n2, n3, M, N1, N2, N3, a, b, size, n_theta=128, n_phi=64):
 _FOOTER = '''
 
 part = {expression}
+#: the volume of the fitted tree's mesh (128 x 64 per primitive) when this script was written
+FIT_VOLUME = {fit_volume}
 
 if __name__ == "__main__":
     out = sys.argv[1] if len(sys.argv) > 1 else __file__.rsplit(".", 1)[0] + ".step"
     (export_stl if out.lower().endswith(".stl") else export_step)(part, out)
-    print(f"{{out}}: volume {{part.volume:.9g}}")
+    print(f"{{out}}: volume {{volume(part):.9g}}")
+    if FIT_VOLUME and abs(volume(part) / FIT_VOLUME - 1) > 0.01:
+        print(f"warning: the rebuilt solid's volume is {{100 * (volume(part) / FIT_VOLUME - 1):+.1f}} % off the "
+              f"fit's {{FIT_VOLUME:.6g}} (OpenCASCADE's booleans); csgfit's STEP export checks and repairs this")
 '''
 
 
@@ -162,7 +180,10 @@ def script_program(tree: "CSGTree | Primitive", *, stem: str = "part") -> str:
         out.append("\n# patterns\n")
         out += ["\n".join(_pattern_vars(tree.pattern(n), f"pattern_{k}")) + "\n" for n, k in patterns.items()]
     leaf_name = dict(zip(tree.leaves(), names))
-    out.append(_FOOTER.format(expression=_expression(tree, 0, leaf_name, patterns, 1)))
+    from ..csg.evaluate import mesh_of
+
+    fit_volume = float(mesh_of(tree).volume)
+    out.append(_FOOTER.format(expression=_expression(tree, 0, leaf_name, patterns, 1), fit_volume=_num(fit_volume)))
     return "".join(out)
 
 

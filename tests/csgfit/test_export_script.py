@@ -44,9 +44,10 @@ def test_the_script_rebuilds_every_kind(tmp_path):
     run = subprocess.run([sys.executable, str(script), str(stl)], capture_output=True, text=True, timeout=300,
                          cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-2000:]
-    exact = float(run.stdout.split("volume")[-1])
+    exact = float(run.stdout.splitlines()[0].split("volume")[-1])
     truth = mesh_of(tree, n_theta=256, n_phi=128)
     assert abs(exact - truth.volume) <= 0.01 * truth.volume, (exact, truth.volume)
+    assert "warning" not in run.stdout and "FIT_VOLUME = " in text
     import manifold3d
 
     def man(m):
@@ -62,6 +63,8 @@ def test_names_dimensions_and_errors(tmp_path):
     assert "box_1_size = (40, 30, 10)" in text and "cylinder_2_bore_r = 3" in text
     assert "part = (box_1() - cylinder_2_bore())" in text
     compile(text, "part.py", "exec")  # valid Python whatever runs it
+    # the fit's volume, to warn when OpenCASCADE's booleans rebuild another solid
+    assert abs(float(text.split("FIT_VOLUME = ")[1].split()[0]) - (40 * 30 * 10 - np.pi * 9 * 10)) < 0.01 * 12000
     with pytest.raises(ParameterError, match="a build123d script is a .py file"):
         export_script(Primitive.sphere((0, 0, 0), 1.0), tmp_path / "part.txt")
     with pytest.raises(ParameterError, match="expects a CSGTree or Primitive"):

@@ -195,7 +195,7 @@ def test_build123d_script_rebuilds_the_solid_and_its_pattern_count_is_editable(t
     run = subprocess.run([sys.executable, str(script), str(stl)], capture_output=True, text=True, timeout=300,
                          cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-2000:]
-    exact = float(run.stdout.split("volume")[-1])
+    exact = float(run.stdout.splitlines()[0].split("volume")[-1])
     built = trimesh.load(stl)
     truth = mesh_of(tree, n_theta=256, n_phi=128)
     assert abs(built.volume - truth.volume) <= 0.01 * truth.volume
@@ -214,7 +214,7 @@ def test_build123d_script_rebuilds_the_solid_and_its_pattern_count_is_editable(t
     run = subprocess.run([sys.executable, str(edited)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-2000:]
     hole = math.pi * 3.0 ** 2 * 8.0  # one bolt hole through the 8 mm disk (exact volumes, as the scripts print)
-    assert abs(float(run.stdout.split("volume")[-1]) - exact - hole) <= 0.01 * hole
+    assert abs(float(run.stdout.splitlines()[0].split("volume")[-1]) - exact - hole) <= 0.01 * hole
 
 
 def test_pattern_nodes_must_be_unions_with_members():
