@@ -223,9 +223,16 @@ def _designs(d: dict) -> list[list[str]]:
         if all("patterns_true" in by[k] for k in shown) else [])
 
 
+def _cad_scripts(d: dict) -> list[list[str]]:
+    s = d["summary"]
+    return [[f"build123d scripts (`--py`) of the {s['n']} design fits, run in a fresh interpreter: ran / rebuild the "
+             "tree's volume within 1 %; median volume difference", f"{s['ran']} / {s['within_1pct']} of {s['n']}; "
+             f"{s['median_abs_rel_volume_diff']:.1e}", "-"]]
+
+
 # result name -> its rows, in the table's order
 ROWS = {"external": _external, "scans": _scans, "scenes": _scenes, "supershape_parts": _supershape_parts,
-        "captures": _captures, "designs": _designs, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
+        "captures": _captures, "designs": _designs, "cad_scripts": _cad_scripts, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
         "cli_speed": _cli_speed,
         "table3_shipped": _table3_shipped, "table3": _table3, "regressor": _regressor,
         "regressor_speed": _regressor_speed}
