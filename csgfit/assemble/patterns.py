@@ -44,9 +44,13 @@ MAX_GROUP = 48
 MAX_SLOTS = 120
 #: Relative tolerance of congruence: dimensions and the orientation tensor.
 _SHAPE_TOL = 0.06
+#: Holes (subtracted cylinders and cones) are congruent when their radii agree to this fraction, whatever their
+#: lengths: a scan sees a bolt hole's wall over a varying depth (4.19 and 4.47 mm fits of 4.17 mm holes); the
+#: copies take the best-seen hole's radius and length, and the snap's cost check decides.
+_HOLE_TOL = 0.10
 #: A member's centre may lie this fraction of the feature's smallest half-extent from its slot (at least the
 #: caller's ``tol``): fitted features carry more error than the scan's noise (a slot fitted as a hole).
-_REL_TOL = 0.05
+_REL_TOL = 0.10
 #: Axes within this angle (degrees) of a primitive's or the scan's axis take that axis exactly.
 _AXIS_DEG = 2.0
 
@@ -156,7 +160,7 @@ def sibling_groups(tree) -> list:
         leaves = [index[c] for c in kids if tree.is_leaf(c)]
         groups: list = []
         for k in leaves:
-            g = next((g for g in groups if _congruent(prims[g[0]], prims[k])), None)
+            g = next((g for g in groups if _congruent(prims[g[0]], prims[k], op == "difference")), None)
             if g is None:
                 groups.append([k])
             else:
@@ -168,7 +172,7 @@ def sibling_groups(tree) -> list:
 def find_patterns(tree, tol: float, weights=None) -> list:
     """Patterns among the congruent siblings of ``tree`` (see the module docstring); ``tol``: how far (scan units)
     a member's centre may lie from its slot; ``weights``: scan points per primitive (pre-order), for the
-    reference member. Within a group of congruent siblings the tolerance is at least 5 % of their smallest
+    reference member. Within a group of congruent siblings the tolerance is at least 10 % of their smallest
     half-extent. Largest patterns first within each group."""
     prims = tree.primitives()
     w = np.ones(len(prims)) if weights is None else np.asarray(weights, float)
@@ -182,7 +186,7 @@ def find_patterns(tree, tol: float, weights=None) -> list:
             if best is None:
                 break
             kind, members, slots = best
-            pattern = _fit(kind, members, slots, prims, w, tol_g, axes)
+            pattern = _fit(kind, members, slots, prims, w, tol_g, axes, subtracted)
             if pattern is None or not pattern.evident():
                 break
             found.append(replace(pattern, subtracted=subtracted))
@@ -245,10 +249,15 @@ def _tensor(prim: Primitive) -> np.ndarray:
     return (R * np.asarray(prim.scale, float) ** 2) @ R.T
 
 
-def _congruent(a: Primitive, b: Primitive) -> bool:
-    """Same kind, the same sorted extents and (free shapes) parameters within :data:`_SHAPE_TOL`."""
+def _congruent(a: Primitive, b: Primitive, subtracted: bool = False) -> bool:
+    """Same kind, the same sorted extents and (free shapes) parameters within :data:`_SHAPE_TOL`; subtracted
+    cylinders and cones (holes): radii within :data:`_HOLE_TOL` and parallel axes, any length."""
     if _shape_key(a) != _shape_key(b):
         return False
+    if subtracted and _shape_key(a) in ("cylinder", "cone"):
+        ra, rb = np.asarray(a.scale[:2], float), np.asarray(b.scale[:2], float)
+        same_taper = _shape_key(a) == "cylinder" or abs(float(a.shape[0]) - float(b.shape[0])) <= _SHAPE_TOL
+        return bool(np.all(np.abs(ra - rb) <= _HOLE_TOL * np.maximum(ra, rb)) and same_taper)
     sa, sb = np.sort(np.asarray(a.scale, float)), np.sort(np.asarray(b.scale, float))
     if np.any(np.abs(sa - sb) > _SHAPE_TOL * np.maximum(sa, sb)):
         return False
@@ -259,11 +268,29 @@ def _congruent(a: Primitive, b: Primitive) -> bool:
 
 
 def _oriented(prims, members, motions) -> bool:
-    """Every member's orientation tensor is the first one's moved by its motion's rotation."""
-    T0 = _tensor(prims[members[0]])
+    """Every member's orientation is the first one's moved by its motion's rotation: the axis of round cylinders
+    and cones (whatever their lengths), the orientation tensor of every other kind."""
+    first = prims[members[0]]
+    if _shape_key(first) in ("cylinder", "cone") and abs(float(first.scale[0] - first.scale[1])) <= 1e-9 * float(first.scale[0]):
+        a0 = first.matrix[:, 2]
+        return all(float(prims[k].matrix[:, 2] @ (R @ a0)) * (1 if _shape_key(first) == "cone" else np.sign(
+            float(prims[k].matrix[:, 2] @ (R @ a0)))) >= math.cos(math.radians(_AXIS_DEG)) for k, R in zip(members, motions))
+    T0 = _tensor(first)
     scale = float(np.linalg.norm(T0)) or 1.0
     return all(np.linalg.norm(_tensor(prims[k]) - R @ T0 @ R.T) <= _SHAPE_TOL * scale
                for k, R in zip(members, motions))
+
+
+def _centres(prims, ks) -> np.ndarray:
+    """The members' centres; for round cylinders and cones on parallel axes (holes, whose centres along their own
+    axis depend on how deep the scan saw them) projected onto the plane across that axis through the first."""
+    C = np.array([prims[k].translation for k in ks], float)
+    first = prims[ks[0]]
+    a = first.matrix[:, 2]
+    round_axial = all(_shape_key(prims[k]) in ("cylinder", "cone") and abs(float(prims[k].scale[0] - prims[k].scale[1]))
+                      <= 1e-9 * float(prims[k].scale[0]) and abs(float(prims[k].matrix[:, 2] @ a))
+                      >= math.cos(math.radians(_AXIS_DEG)) for k in ks)
+    return C - np.outer((C - C[0]) @ a, a) if round_axial else C
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -289,7 +316,7 @@ def _snapped_direction(d: np.ndarray, axes: list) -> np.ndarray:
 def _best(left: list, prims, tol: float, axes: list):
     """(kind, members, slots) of the pattern among ``left`` with the most members (grid, then circular, then
     linear on ties; circular first when its centre lies on an axis of the tree), or None."""
-    C = np.array([prims[k].translation for k in left])
+    C = _centres(prims, left)
     cands = [c for c in (_grid(C, tol), _circle(C, tol, axes), _line(C, tol)) if c is not None]
     if not cands:
         return None
@@ -407,7 +434,9 @@ def _angular_slots(off: np.ndarray, normal: np.ndarray, r: float, tol: float):
     start = ts[(int(np.argmax(gaps)) + 1) % len(ts)]
     k = np.mod(ang - start, 2 * np.pi) / step
     slot = np.rint(k).astype(int)
-    ok = np.abs(k - slot) * step <= atol
+    # residuals about the members' mean phase, not the first member's (whose own error would count twice)
+    phase = np.angle(np.mean(np.exp(1j * (k - slot) * step)))
+    ok = np.abs(np.angle(np.exp(1j * ((k - slot) * step - phase)))) <= atol
     if n_full * step - 2 * np.pi <= atol:  # a whole circle: the last slot is the first
         slot = np.mod(slot, n_full)
     idx = np.flatnonzero(ok)
@@ -453,10 +482,12 @@ def _grid(C: np.ndarray, tol: float):
     return "grid", [int(v) for v in np.flatnonzero(ok)], (slots, (rows, cols)), 1
 
 
-def _fit(kind, members, placement, prims, w, tol, axes):
+def _fit(kind, members, placement, prims, w, tol, axes, subtracted=False):
     """The pattern's placement by least squares and its reference member's ideal copy; None when the members do
-    not turn into each other under its motions or the reference lies more than ``tol`` from its slot."""
-    C = np.array([prims[k].translation for k in members])
+    not turn into each other under its motions or the reference lies more than ``tol`` from its slot. Holes
+    (subtracted round cylinders on parallel axes) are copied with the members' median radius over the axial span
+    of all of them (as deep as the deepest seen)."""
+    C = _centres(prims, members)
     ref = members[int(np.argmax([w[k] for k in members]))]
     if kind == "grid":
         slots, shape = placement
@@ -493,9 +524,19 @@ def _fit(kind, members, placement, prims, w, tol, axes):
         k = members[anchor]
         pat = replace(pat, origin=pat.origin + prims[k].translation - _slot_centre(pat, pat.slots[anchor]))
     ideal = _slot_centre(pat, pat.slots[pat.members.index(ref)])
-    base = replace(prims[ref], translation=ideal)
-    if np.linalg.norm(ideal - prims[ref].translation) > tol:
+    if np.linalg.norm(ideal - C[list(members).index(ref)]) > tol:
         return None
+    base = replace(prims[ref], translation=ideal)
+    if subtracted and _shape_key(prims[ref]) == "cylinder" and not np.allclose(C, [prims[k].translation for k in members]):
+        a = prims[ref].matrix[:, 2]
+        t = np.array([(prims[k].translation - prims[ref].translation) @ a for k in members])
+        half = np.array([float(prims[k].scale[2]) for k in members])
+        lo, hi = float(np.min(t - half)), float(np.max(t + half))
+        r = float(np.median([prims[k].scale[0] for k in members]))
+        base = replace(base, translation=ideal + a * 0.5 * (lo + hi), scale=np.array([r, r, 0.5 * (hi - lo)]))
+    elif subtracted and _shape_key(prims[ref]) == "cylinder":
+        r = float(np.median([prims[k].scale[0] for k in members]))
+        base = replace(base, scale=np.array([r, r, float(prims[ref].scale[2])]))
     return replace(pat, base=base)
 
 
@@ -584,8 +625,10 @@ def _same(a: Primitive, b: Primitive) -> bool:
 
 
 def _unseen_slots(p: Pattern, points, tol: float) -> list:
-    """The empty slots of ``p`` with no scan point more than ``tol`` inside their copy: where a subtracted
-    feature stands unseen (had the material been there, the scanner would have seen its surface inside)."""
+    """The empty slots of ``p`` with (next to) no scan point more than ``tol`` inside their copy: where a
+    subtracted feature stands unseen (had the material been there, the scanner would have seen its surface inside:
+    most of the points in the copy's box). A few noisy points of a barely seen wall (at most 5 % of those in the
+    box, at least 2) do not count."""
     P = np.asarray(points, float)
     out = []
     for slot in sorted(set(range(p.count)) - set(p.slots)):
@@ -593,6 +636,7 @@ def _unseen_slots(p: Pattern, points, tol: float) -> list:
         shrunk = replace(copy, scale=np.maximum(np.asarray(copy.scale, float) - tol, 1e-9 * float(np.max(copy.scale))))
         lo, hi = copy.aabb()
         near = P[np.all((P >= lo) & (P <= hi), axis=1)]
-        if not len(near) or not np.any(shrunk.contains(near)):
+        inside = int(np.count_nonzero(shrunk.contains(near))) if len(near) else 0
+        if inside <= max(2, int(0.05 * len(near))):
             out.append(slot)
     return out

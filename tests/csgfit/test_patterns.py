@@ -89,6 +89,44 @@ def test_too_few_exact_members_are_no_pattern_node():
     assert written == [] and not tree.patterns()
 
 
+def test_holes_seen_to_unequal_depths_are_one_pattern():
+    """Bolt holes whose fits differ in length, axial position and radius (up to 8 %) are one circular pattern; the
+    copies take the median radius and the axial span of all of them."""
+    rng = np.random.default_rng(3)
+    holes = []
+    for i in range(5):
+        a = 0.3 + 2 * math.pi * i / 5
+        length, shift = rng.uniform(6.0, 12.0), rng.uniform(-2.0, 2.0)
+        holes.append(Primitive.cylinder((30 * math.cos(a), 30 * math.sin(a), 4.0 + shift), (0, 0, 1),
+                                        3.0 * (1 + rng.uniform(-0.04, 0.04)), length))
+    tree = CSGTree.difference(Primitive.cylinder((0, 0, 4), (0, 0, 1), 45.0, 8.0),
+                              Primitive.cylinder((0, 0, 4), (0, 0, 1), 10.0, 10.0), *holes)
+    (p,) = find_patterns(tree, tol=0.05)
+    assert p.kind == "circular" and p.count == 5 and p.on_axis
+    radii = sorted(h.scale[0] for h in holes)
+    assert p.base.scale[0] == radii[2]  # the median
+    lo = min(h.translation[2] - h.scale[2] for h in holes)
+    hi = max(h.translation[2] + h.scale[2] for h in holes)
+    assert abs(p.base.translation[2] - p.base.scale[2] - lo) < 1e-9 and abs(p.base.translation[2] + p.base.scale[2] - hi) < 1e-9
+
+
+def test_the_scanned_flange_completes_its_unseen_bolt_hole():
+    """examples/flange_scanned.ply (six noisy views): three of its four bolt holes are fitted; the pattern finds the
+    circle of four about the bore and completes the fourth, which the scan did not show as material."""
+    from pathlib import Path
+
+    from csgfit import fit_primitives
+
+    fit = fit_primitives(Path(__file__).resolve().parents[2] / "examples" / "flange_scanned.ply", seed=0, threads=2)
+    (pattern,) = fit.metrics["patterns"]
+    assert pattern["kind"] == "circular" and pattern["count"] == 4 and len(pattern["completed"]) == 1
+    assert fit.metrics["n_prims"] == 7 and fit.metrics["verdict"] == "good"
+    ((node, _),) = fit.tree.patterns()
+    centres = np.array([fit.tree.subtree(c).primitives()[0].translation for c in fit.tree.children(node)])
+    gaps = np.linalg.norm(centres - np.roll(centres, 1, axis=0), axis=1)
+    assert np.allclose(gaps, gaps[0], rtol=1e-9)  # four holes at exactly 90 degrees
+
+
 def test_radial_slots_turn_with_the_pattern():
     boxes = [Primitive.box((20 * math.cos(a), 20 * math.sin(a), 3), (8, 2, 8),
                            trimesh.transformations.rotation_matrix(a, (0, 0, 1))[:3, :3]) for a in np.arange(5) * 2 * math.pi / 5]
