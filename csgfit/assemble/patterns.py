@@ -21,8 +21,9 @@ pattern is fitted by least squares (centre, radius and phase; origin and pitches
 copies of its reference member (the one with most scan points) moved by the pattern's motions:
 :meth:`Pattern.member`. Design-intent snapping (:mod:`csgfit.assemble.snap`) offers every member its ideal copy
 under the usual cost check; :func:`group_patterns` then writes each pattern whose members are exactly its ideal
-copies as one pattern node (:meth:`csgfit.csg.tree.CSGTree.pattern_group`), and completes a missing slot when the
-scan saw nothing where its copy would stand (no scan point inside it: an unseen hole of a bolt circle).
+copies as one pattern node (:meth:`csgfit.csg.tree.CSGTree.pattern_group`), and completes a missing slot of a
+pattern of holes where the scan shows no material (next to no scan point inside its copy: an unseen hole of a
+bolt circle, or one the segmentation missed).
 """
 from __future__ import annotations
 
@@ -112,7 +113,7 @@ class Pattern:
             text = f"linear pattern of {self.count} (pitch {fmt.format(np.linalg.norm(self.pitch[0]))})"
         missing = self.count - len(self.members) - len(self.completed)
         if self.completed:
-            text += f", {len(self.completed)} unseen member(s) completed"
+            text += f", {len(self.completed)} completed where the scan shows no material"
         if missing:
             text += f", {missing} slot(s) empty"
         return text
