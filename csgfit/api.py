@@ -115,7 +115,7 @@ class CSGFit:
         :mod:`csgfit.exchange.script`); returns the path."""
         from .exchange.script import export_script
 
-        return export_script(self.tree, path)
+        return export_script(self.tree, path, fit_volume=float(self.to_mesh().volume))
 
     def to_report(self, path: str | os.PathLike, *, units: str | None = None, warnings=(),
                   timings: bool = False):

@@ -462,7 +462,8 @@ def _writers(fit, scan, output, *, mesh, scad, png, step, report, notes, report_
     if script is not None:
         from .exchange.script import export_script
 
-        writers.append((script, lambda tmp: export_script(fit.tree, tmp, stem=script.stem)))
+        writers.append((script, lambda tmp: export_script(fit.tree, tmp, stem=script.stem,
+                                                          fit_volume=float(fit.to_mesh().volume))))
     if png is not None:
         from .report.render import render_fit
 

@@ -198,7 +198,8 @@ def find_patterns(tree, tol: float, weights=None) -> list:
 def group_patterns(tree, patterns: list, points=None, tol: float = 0.0):
     """``tree`` with each pattern whose members are exactly its ideal copies as one pattern node in their parent's
     place (the first member's); with ``points`` (the scan) an empty slot of a subtracted feature is completed
-    when no point lies more than ``tol`` inside its copy. Returns (tree, the patterns written)."""
+    where the scan shows no material inside its copy (:func:`_unseen_slots`, ``tol`` deep). Returns (tree, the
+    patterns written)."""
     from ..csg.tree import CSGTree
 
     prims = tree.primitives()
@@ -272,10 +273,12 @@ def _oriented(prims, members, motions) -> bool:
     """Every member's orientation is the first one's moved by its motion's rotation: the axis of round cylinders
     and cones (whatever their lengths), the orientation tensor of every other kind."""
     first = prims[members[0]]
-    if _shape_key(first) in ("cylinder", "cone") and abs(float(first.scale[0] - first.scale[1])) <= 1e-9 * float(first.scale[0]):
+    if _round_axial(first):
         a0 = first.matrix[:, 2]
-        return all(float(prims[k].matrix[:, 2] @ (R @ a0)) * (1 if _shape_key(first) == "cone" else np.sign(
-            float(prims[k].matrix[:, 2] @ (R @ a0)))) >= math.cos(math.radians(_AXIS_DEG)) for k, R in zip(members, motions))
+        dots = [float(prims[k].matrix[:, 2] @ (R @ a0)) for k, R in zip(members, motions)]
+        if _shape_key(first) == "cylinder":  # a cylinder's axis has no direction; a cone's does
+            dots = [abs(d) for d in dots]
+        return all(d >= math.cos(math.radians(_AXIS_DEG)) for d in dots)
     T0 = _tensor(first)
     scale = float(np.linalg.norm(T0)) or 1.0
     return all(np.linalg.norm(_tensor(prims[k]) - R @ T0 @ R.T) <= _SHAPE_TOL * scale
@@ -286,12 +289,15 @@ def _centres(prims, ks) -> np.ndarray:
     """The members' centres; for round cylinders and cones on parallel axes (holes, whose centres along their own
     axis depend on how deep the scan saw them) projected onto the plane across that axis through the first."""
     C = np.array([prims[k].translation for k in ks], float)
-    first = prims[ks[0]]
-    a = first.matrix[:, 2]
-    round_axial = all(_shape_key(prims[k]) in ("cylinder", "cone") and abs(float(prims[k].scale[0] - prims[k].scale[1]))
-                      <= 1e-9 * float(prims[k].scale[0]) and abs(float(prims[k].matrix[:, 2] @ a))
-                      >= math.cos(math.radians(_AXIS_DEG)) for k in ks)
-    return C - np.outer((C - C[0]) @ a, a) if round_axial else C
+    a = prims[ks[0]].matrix[:, 2]
+    parallel = all(_round_axial(prims[k]) and abs(float(prims[k].matrix[:, 2] @ a)) >= math.cos(math.radians(_AXIS_DEG))
+                   for k in ks)
+    return C - np.outer((C - C[0]) @ a, a) if parallel else C
+
+
+def _round_axial(prim: Primitive) -> bool:
+    """A cylinder or cone of round section: its orientation is its axis alone."""
+    return _shape_key(prim) in ("cylinder", "cone") and abs(float(prim.scale[0] - prim.scale[1])) <= 1e-9 * float(prim.scale[0])
 
 
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -528,16 +534,16 @@ def _fit(kind, members, placement, prims, w, tol, axes, subtracted=False):
     if np.linalg.norm(ideal - C[list(members).index(ref)]) > tol:
         return None
     base = replace(prims[ref], translation=ideal)
-    if subtracted and _shape_key(prims[ref]) == "cylinder" and not np.allclose(C, [prims[k].translation for k in members]):
-        a = prims[ref].matrix[:, 2]
-        t = np.array([(prims[k].translation - prims[ref].translation) @ a for k in members])
-        half = np.array([float(prims[k].scale[2]) for k in members])
-        lo, hi = float(np.min(t - half)), float(np.max(t + half))
+    if subtracted and _shape_key(prims[ref]) == "cylinder":
         r = float(np.median([prims[k].scale[0] for k in members]))
-        base = replace(base, translation=ideal + a * 0.5 * (lo + hi), scale=np.array([r, r, 0.5 * (hi - lo)]))
-    elif subtracted and _shape_key(prims[ref]) == "cylinder":
-        r = float(np.median([prims[k].scale[0] for k in members]))
-        base = replace(base, scale=np.array([r, r, float(prims[ref].scale[2])]))
+        translation, half = ideal, float(prims[ref].scale[2])
+        if not np.allclose(C, [prims[k].translation for k in members]):  # centres projected (_centres): their span
+            a = prims[ref].matrix[:, 2]
+            t = np.array([(prims[k].translation - prims[ref].translation) @ a for k in members])
+            sizes = np.array([float(prims[k].scale[2]) for k in members])
+            lo, hi = float(np.min(t - sizes)), float(np.max(t + sizes))
+            translation, half = ideal + a * 0.5 * (lo + hi), 0.5 * (hi - lo)
+        base = replace(base, translation=translation, scale=np.array([r, r, half]))
     return replace(pat, base=base)
 
 

@@ -21,7 +21,6 @@ export checks and repairs its solid, the script does not). The script needs ``bu
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +29,7 @@ from .._atomic import atomic_write_text
 from ..csg.primitives import Primitive, exact_kind
 from ..csg.tree import CSGTree
 from ..exceptions import ParameterError
-from .export import format_length, format_lengths, length_decimals
+from .export import _scad_name, _scad_num as _num, format_length, format_lengths, length_decimals
 
 __all__ = ["export_script", "script_program", "SCRIPT_EXTENSIONS"]
 
@@ -137,7 +136,7 @@ def supershape(m, n1, n2, n3, M, N1, N2, N3, a, b, size, n_theta=128, n_phi=64):
 _FOOTER = '''
 
 part = {expression}
-#: the volume of the fitted tree's mesh (128 x 64 per primitive) when this script was written
+#: the volume of the fitted tree's mesh when this script was written
 FIT_VOLUME = {fit_volume}
 
 if __name__ == "__main__":
@@ -150,22 +149,24 @@ if __name__ == "__main__":
 '''
 
 
-def export_script(tree: "CSGTree | Primitive", path: str | os.PathLike, *, stem: str | None = None) -> Path:
+def export_script(tree: "CSGTree | Primitive", path: str | os.PathLike, *, stem: str | None = None,
+                  fit_volume: float | None = None) -> Path:
     """Write the tree as a build123d script (see :func:`script_program`; ``stem``: the name its docstring
     gives it, default the file's); returns the path."""
     if Path(path).suffix.lower() not in SCRIPT_EXTENSIONS:
         raise ParameterError(f"a build123d script is a .py file, got {str(path)!r}")
-    return atomic_write_text(path, script_program(tree, stem=stem or Path(path).stem))
+    return atomic_write_text(path, script_program(tree, stem=stem or Path(path).stem, fit_volume=fit_volume))
 
 
-def script_program(tree: "CSGTree | Primitive", *, stem: str = "part") -> str:
-    """The build123d program of the tree (module docstring); ``stem`` names the script in its docstring."""
+def script_program(tree: "CSGTree | Primitive", *, stem: str = "part", fit_volume: float | None = None) -> str:
+    """The build123d program of the tree (module docstring); ``stem`` names the script in its docstring;
+    ``fit_volume``: the volume of the tree's mesh when the caller has it (else the tree is meshed here)."""
     if isinstance(tree, Primitive):
         tree = CSGTree.leaf(tree)
     if not isinstance(tree, CSGTree):
         raise ParameterError(f"export_script expects a CSGTree or Primitive, got {type(tree).__name__}")
     prims = tree.primitives()
-    names = [_name(p, i) for i, p in enumerate(prims, 1)]
+    names = [_scad_name(p, exact_kind(p), i) for i, p in enumerate(prims, 1)]
     copies = {c for n, _ in tree.patterns() for c in tree.children(n)[1:]}
     decimals = length_decimals(prims)
     out = [_HEADER.format(title=f"csgfit CSG tree: {tree.expression()}"[:200], stem=stem)]
@@ -180,25 +181,16 @@ def script_program(tree: "CSGTree | Primitive", *, stem: str = "part") -> str:
         out.append("\n# patterns\n")
         out += ["\n".join(_pattern_vars(tree.pattern(n), f"pattern_{k}")) + "\n" for n, k in patterns.items()]
     leaf_name = dict(zip(tree.leaves(), names))
-    from ..csg.evaluate import mesh_of
+    if fit_volume is None:
+        from ..csg.evaluate import mesh_of
 
-    fit_volume = float(mesh_of(tree).volume)
+        fit_volume = float(mesh_of(tree).volume)
     out.append(_FOOTER.format(expression=_expression(tree, 0, leaf_name, patterns, 1), fit_volume=_num(fit_volume)))
     return "".join(out)
 
 
 # ---------------------------------------------------------------------------------------------
 # helpers
-
-
-def _name(prim: Primitive, index: int) -> str:
-    label = re.sub(r"\W+", "_", prim.name).strip("_")
-    return f"{exact_kind(prim) or prim.kind}_{index}" + (f"_{label}" if label else "")
-
-
-def _num(x: float) -> str:
-    s = f"{float(x):.10g}"
-    return "0" if s in ("-0", "0") else s
 
 
 def _vec(v) -> str:
