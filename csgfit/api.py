@@ -631,11 +631,17 @@ def _completed_at_once(chain, head, capture, seed: int):
 
     if capture is None or not capture[1]:
         return None
-    (idx, _), cand = capture[0], capture[1][0]
+    (idx, support), cand = capture[0], capture[1][0]
     out = head.output
     if stands_alone(cand, out.segmentation, idx):
-        done, check = _completion_tried(cand, out, chain.output, seed, None, "not fitted")
+        # judged on the object: a floor taken away is no part of it (the assembled path sees the object alone too)
+        done, check = _completion_tried(cand, out, chain.output, seed, None, "not fitted",
+                                        on=None if support is None else idx)
         if _sane(done, out.segmentation.points):
+            if support is not None:  # the completion stands on it (its bottom is the plane): no cut
+                info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
+                        "points_removed": int(len(out.segmentation.points) - len(idx)), "cut": False}
+                done = replace(done, build=replace(done.build, metrics={**done.build.metrics, "support_plane": info}))
             return ChainResult(done, dict(head.timings)), (done, check, False, [])
     return None
 
@@ -648,9 +654,10 @@ def _sane(done, points) -> bool:
     return float(np.linalg.norm(np.subtract(*done.build.mesh.bounds))) <= 2.0 * diag
 
 
-def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
+def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str, on=None):
     """The completed primitive as an assembly of its own (tree, mesh, metrics with ``completion``) and its
-    :class:`~csgfit.assemble.guard.FitCheck`."""
+    :class:`~csgfit.assemble.guard.FitCheck`, both measured on the points ``on`` (indices into the segmentation's
+    points; None: all of them)."""
     from .assemble.build import BuildResult, chamfer_to_scan
     from .assemble.completion import completion_verdict
     from .assemble.guard import check_fit
@@ -658,7 +665,7 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str):
     from .stages import Assembled
 
     seg = out.segmentation
-    P, N = seg.points, seg.normals
+    P, N = (seg.points, seg.normals) if on is None else (seg.points[on], seg.normals[on])
     res = output.mesh_resolution
     tree = cand.tree()
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))

@@ -44,6 +44,10 @@ _PERPENDICULAR = float(np.sin(np.radians(10.0)))
 _MIN_SHARE = 0.1
 #: Trimmed share of a candidate's support points at each end of an extent (stray points, remnants).
 _TRIM = 0.1
+#: Share of a plane's points outside the rest's footprint on it (its trimmed bounding box) from which it is a
+#: floor reaching out around the object, not one of its faces: a face of the object lies within that footprint
+#: (measured on one-view captures: faces 0-15 % outside, floors cropped to a rim 40-90 %).
+MIN_OUTSIDE_FOOTPRINT = 0.3
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,7 @@ def _support(seg: Segmentation, idx: np.ndarray):
         u, v = orthonormal_basis(n)
         o2, p2 = others @ np.stack([u, v], 1), seg.points[s.indices] @ np.stack([u, v], 1)
         lo, hi = np.percentile(o2, [_TRIM, 100 - _TRIM], axis=0)
-        if np.mean(np.any((p2 < lo) | (p2 > hi), axis=1)) >= 0.5:
+        if np.mean(np.any((p2 < lo) | (p2 > hi), axis=1)) >= MIN_OUTSIDE_FOOTPRINT:
             return n, off
     return None
 

@@ -149,6 +149,23 @@ def test_a_capture_on_a_floor_is_fitted_without_the_floor():
     assert float(np.min(fit.scan_points @ n - off)) > 0.0  # the fit was checked against the object's points
 
 
+def test_a_lying_can_on_a_cropped_floor_is_its_cylinder_judged_without_the_floor():
+    """A floor cropped to a narrow rim around the object (here 40 % of its points outside the object's footprint)
+    is still the support plane; the completed cylinder is measured against the object's points alone."""
+    from csgfit import fit_primitives
+
+    lying = CAN.copy()
+    lying.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    cap = _capture(lying, seed=0, support=True)
+    fit = fit_primitives(cap.points, seed=0, threads=1)
+    m = fit.metrics
+    assert m["completion"] is not None and m["completion"]["kind"] == "cylinder" and m["n_prims"] == 1
+    assert m["support_plane"]["points_removed"] > 0.2 * len(cap.points)
+    (cyl,) = fit.primitives
+    assert abs(cyl.dimensions()["radius"] / 0.035 - 1) < 0.05 and abs(cyl.dimensions()["height"] / 0.12 - 1) < 0.05
+    assert m["scan_to_fit"] < 0.005  # the floor's points, far from the can, are not counted
+
+
 def test_a_floor_is_a_camera_frame_floor_only_with_the_camera_above_it():
     from types import SimpleNamespace as NS
 
