@@ -23,6 +23,15 @@ __all__ = ["SearchResult", "search", "merge_samples", "pack_columns", "apply_seq
            "overlap_components", "box_components"]
 
 OPS = ("union", "difference", "intersection")
+#: Two partial trees whose sample memberships differ by less than this share of the samples' weight are one
+#: entry of the beam (the better one): near-duplicate candidates (a box and the same box a few tenths of a
+#: millimetre taller, from two readings of one face's extent) otherwise fill the beam and push out the move that
+#: leads to the answer. Measured on a 2 mm curved shell from six noisy views: its two edge slabs, each in two
+#: such variants 0.04-0.06 % apart, filled a beam of 3 ahead of the outer cylinder (the supershape and that
+#: cylinder differ by 1.5 %, distinct boxes by 2-7 %), and the shell came back as a solid slab.
+NEAR_DUPLICATE = 0.002
+#: Moves each beam entry proposes, per beam slot (near-duplicates among them leave room for the next ones).
+MOVES_PER_ENTRY = 4
 
 
 @dataclass(frozen=True)
@@ -215,6 +224,7 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
     # beam entries: (objective, error, steps, state)
     beam_set = [(err0, err0, (), np.zeros(C.shape[1], dtype=bool))]
     best = beam_set[0]
+    near = NEAR_DUPLICATE * float(np.sum(weight))
     stale = 0
     halt = stop or (lambda: False)
     for step in range(max_steps):
@@ -225,7 +235,8 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
         proposals = []
         for obj, err, steps, state in beam_set:
             used = _blocked(steps, groups)
-            for op, k, gain in _best_moves(Cf, signed, state, roles, used, beam, bool(steps), intersection):
+            for op, k, gain in _best_moves(Cf, signed, state, roles, used, MOVES_PER_ENTRY * beam, bool(steps),
+                                           intersection):
                 proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),), state))
         if not proposals:
             break
@@ -234,7 +245,7 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
         for obj, err, steps, parent in proposals:
             state = apply_sequence_step(parent, C, steps[-1])  # the parent's state and one more step
             key = state.tobytes()
-            if key in seen:
+            if key in seen or any(float(weight[state != kept[3]].sum()) < near for kept in nxt):
                 continue
             seen.add(key)
             nxt.append((obj, err, steps, state))

@@ -83,6 +83,33 @@ def test_search_finds_solid_minus_cavity_even_when_the_solid_alone_scores_worse(
     assert res.error == 0 and res.objective == pytest.approx(1.5)
 
 
+def test_near_duplicates_of_a_better_first_move_do_not_crowd_the_answer_out_of_the_beam(monkeypatch):
+    """The answer is solid X minus cavity Y (X alone scores worse than a slab A); A comes in six variants that
+    differ by a hair. A beam of 2 holding two of them never reaches X; near-duplicates merged, it does."""
+    import csgfit.assemble.search as search_module
+
+    S = 400
+    truth = np.zeros(S, bool)
+    truth[:100] = True
+    X, Y = np.zeros(S, bool), np.zeros(S, bool)
+    X[:250], Y[100:250] = True, True  # the part and a cavity around it; the cavity alone
+    slabs = []
+    for v in range(6):
+        A = np.zeros(S, bool)
+        A[:5], A[250:260], A[260 + v] = True, True, True
+        slabs.append(A)
+    inside = np.stack([X, Y, *slabs])
+    weight = np.ones(S)
+    weight[260:266] = 0.1  # where the variants differ: 0.05 % of the weight
+    roles = np.array([1, -1] + [1] * 6)
+    res = search(inside, truth, weight, roles, penalty=1.0, beam=2, split=False)
+    assert res.steps == (("union", 0), ("difference", 1)) and res.error == 0
+    monkeypatch.setattr(search_module, "NEAR_DUPLICATE", 0.0)
+    monkeypatch.setattr(search_module, "MOVES_PER_ENTRY", 1)
+    crowded = search(inside, truth, weight, roles, penalty=1.0, beam=2, split=False)
+    assert crowded.error > 50  # the beam of slab variants: what the merge prevents
+
+
 def test_a_group_of_alternatives_gives_at_most_one_to_the_tree():
     """Two variants of one body (A covers 0..59, B 20..79; truth 0..79): their union is exact, but as
     alternatives only one may be used, and the search then adds the third candidate C (60..79)."""
