@@ -23,14 +23,16 @@ __all__ = ["SearchResult", "search", "merge_samples", "pack_columns", "apply_seq
            "overlap_components", "box_components"]
 
 OPS = ("union", "difference", "intersection")
-#: Two partial trees whose sample memberships differ by less than this share of the samples' weight are one
-#: entry of the beam (the better one): near-duplicate candidates (a box and the same box a few tenths of a
-#: millimetre taller, from two readings of one face's extent) otherwise fill the beam and push out the move that
-#: leads to the answer. Measured on a 2 mm curved shell from six noisy views: its two edge slabs, each in two
-#: such variants 0.04-0.06 % apart, filled a beam of 3 ahead of the outer cylinder (the supershape and that
-#: cylinder differ by 1.5 %, distinct boxes by 2-7 %), and the shell came back as a solid slab.
-NEAR_DUPLICATE = 0.002
-#: Moves each beam entry proposes, per beam slot (near-duplicates among them leave room for the next ones).
+#: Beyond the beam's best entries, DIVERSE_SLOTS more go to the best moves unlike every kept one: two moves from
+#: one partial tree whose changes (the samples each adds or removes) differ by less than NEAR_DUPLICATE of their
+#: union's weight are alike. The readings of one face's extent as several boxes (a few tenths of a millimetre
+#: taller, a few millimetres wider) otherwise fill the beam and push out the move that leads to the answer.
+#: Measured on thin walls: a 2 mm curved shell's edge slabs came in variants 1-2 % apart and filled a beam of 3
+#: ahead of the outer cylinder (the shell came back as a solid slab); a cup's bottom disc in eight variants 3-9 %
+#: apart ahead of its outer cylinder (the cup came back as the disc, then as its hull).
+NEAR_DUPLICATE = 0.1
+DIVERSE_SLOTS = 1
+#: Moves each beam entry proposes, per beam slot (so that a move unlike the best few is among them).
 MOVES_PER_ENTRY = 4
 
 
@@ -221,39 +223,64 @@ def _search_component(C, labels, weight, roles, penalty, beam, max_steps, inters
     Cf = C.astype(np.float32)
     signed = (weight * np.where(labels, 1.0, -1.0)).astype(np.float32)
     err0 = float(np.sum(weight[labels]))
-    # beam entries: (objective, error, steps, state)
+    # beam entries: (objective, error, steps, state); ``side``: the DIVERSE_SLOTS entries beside the beam
     beam_set = [(err0, err0, (), np.zeros(C.shape[1], dtype=bool))]
+    side: list = []
     best = beam_set[0]
-    near = NEAR_DUPLICATE * float(np.sum(weight))
     stale = 0
     halt = stop or (lambda: False)
     for step in range(max_steps):
         if step and halt():
             break
         # every move may enter the beam, even a worsening one (a solid that only pays off once its
-        # cavities are cut); the best state seen so far is the answer
+        # cavities are cut); the best state seen so far is the answer. Proposals: (objective, error, steps,
+        # parent, the parent's own beam (True) or the side, whether among the parent's best ``beam`` moves)
         proposals = []
-        for obj, err, steps, state in beam_set:
-            used = _blocked(steps, groups)
-            for op, k, gain in _best_moves(Cf, signed, state, roles, used, MOVES_PER_ENTRY * beam, bool(steps),
-                                           intersection):
-                proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),), state))
+        for parents, own in ((beam_set, True), (side, False)):
+            for obj, err, steps, state in parents:
+                used = _blocked(steps, groups)
+                n = MOVES_PER_ENTRY * beam if own and DIVERSE_SLOTS else beam
+                for rank, (op, k, gain) in enumerate(_best_moves(Cf, signed, state, roles, used, n, bool(steps),
+                                                                 intersection)):
+                    proposals.append((err - gain + penalty * (len(steps) + 1), err - gain, steps + ((op, k),),
+                                      state, own, rank < beam))
         if not proposals:
             break
         proposals.sort(key=lambda p: (p[0], p[2]))
-        nxt, seen = [], set()
-        for obj, err, steps, parent in proposals:
-            state = apply_sequence_step(parent, C, steps[-1])  # the parent's state and one more step
+        # the beam: the best ``beam`` distinct states among the beam's own best moves (the side never changes it)
+        nxt, seen, kept = [], set(), []
+        states = {}
+        for i, (obj, err, steps, parent, own, top) in enumerate(proposals):
+            if not (own and top):
+                continue
+            state = states[i] = apply_sequence_step(parent, C, steps[-1])  # the parent's state and one more step
             key = state.tobytes()
-            if key in seen or any(float(weight[state != kept[3]].sum()) < near for kept in nxt):
+            if key in seen:
                 continue
             seen.add(key)
             nxt.append((obj, err, steps, state))
+            kept.append((id(parent), state != parent))
             if len(nxt) == beam:
                 break
-        beam_set = nxt
-        if beam_set[0][0] < best[0] - max(1e-9, min_gain):
-            best, stale = beam_set[0], 0
+        # the side: the best other moves unlike every move the beam kept from the same partial tree (not another
+        # reading of a face already in the beam)
+        side = []
+        for i, (obj, err, steps, parent, own, top) in enumerate(proposals):
+            if len(side) >= DIVERSE_SLOTS:
+                break
+            state = states[i] if i in states else apply_sequence_step(parent, C, steps[-1])
+            key = state.tobytes()
+            if key in seen:
+                continue
+            change = state != parent
+            if any(pid == id(parent) and _near_duplicate(change, other, weight) for pid, other in kept):
+                continue
+            seen.add(key)
+            side.append((obj, err, steps, state))
+        beam_set = nxt or side
+        top_entry = min(nxt + side, key=lambda e: (e[0], e[2]))
+        if top_entry[0] < best[0] - max(1e-9, min_gain):
+            best, stale = top_entry, 0
         else:
             stale += 1
             if stale >= patience:
@@ -342,6 +369,12 @@ def _best_moves(Cf, signed, state, roles, used, n, started, intersection):
         moves.extend((op, int(k), float(g[k])) for k in top if np.isfinite(g[k]))
     moves.sort(key=lambda m: -m[2])
     return moves[:n]
+
+
+def _near_duplicate(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> bool:
+    """Whether two sample sets differ by less than :data:`NEAR_DUPLICATE` of the weight of their union."""
+    either = float(weight[a | b].sum())
+    return either > 0.0 and float(weight[a != b].sum()) < NEAR_DUPLICATE * either
 
 
 def _apply(C, steps):

@@ -85,7 +85,8 @@ def test_search_finds_solid_minus_cavity_even_when_the_solid_alone_scores_worse(
 
 def test_near_duplicates_of_a_better_first_move_do_not_crowd_the_answer_out_of_the_beam(monkeypatch):
     """The answer is solid X minus cavity Y (X alone scores worse than a slab A); A comes in six variants that
-    differ by a hair. A beam of 2 holding two of them never reaches X; near-duplicates merged, it does."""
+    differ by a hair. A beam of 2 holding two of them never reaches X; with a slot for a move unlike them, it
+    does."""
     import csgfit.assemble.search as search_module
 
     S = 400
@@ -104,10 +105,10 @@ def test_near_duplicates_of_a_better_first_move_do_not_crowd_the_answer_out_of_t
     roles = np.array([1, -1] + [1] * 6)
     res = search(inside, truth, weight, roles, penalty=1.0, beam=2, split=False)
     assert res.steps == (("union", 0), ("difference", 1)) and res.error == 0
-    monkeypatch.setattr(search_module, "NEAR_DUPLICATE", 0.0)
+    monkeypatch.setattr(search_module, "DIVERSE_SLOTS", 0)
     monkeypatch.setattr(search_module, "MOVES_PER_ENTRY", 1)
     crowded = search(inside, truth, weight, roles, penalty=1.0, beam=2, split=False)
-    assert crowded.error > 50  # the beam of slab variants: what the merge prevents
+    assert crowded.error > 50  # the beam of slab variants alone: what the diverse slot prevents
 
 
 def test_a_group_of_alternatives_gives_at_most_one_to_the_tree():
