@@ -223,6 +223,18 @@ def _designs(d: dict) -> list[list[str]]:
         if all("patterns_true" in by[k] for k in shown) else [])
 
 
+def _thin_walls(d: dict) -> list[list[str]]:
+    by = {x["setting"]: x for x in d["summary"]}
+    labels = {"uniform": "area-uniform + normals", "full_noisy": "six noisy views"}
+    shown = [k for k in labels if k in by]
+    if not shown:
+        return []
+    return [[f"{by[shown[0]]['n']} thin-walled parts (1.5-2.5 mm shells, straps, trays, tubes), "
+             + " / ".join(labels[k] for k in shown) + ": CD_norm / IoU / wall thickness kept (share of probes within "
+             "25 %)", ", ".join(f"{cd(by[k]['cd'])} / {f3(by[k]['iou'])} / {by[k]['wall_kept']:.2f}" for k in shown),
+             "filtered convex hull IoU " + ", ".join(f3(by[k]["hull_iou"]) for k in shown)]]
+
+
 def _cad_scripts(d: dict) -> list[list[str]]:
     s = d["summary"]
     return [[f"build123d scripts (`--py`) of the {s['n']} design fits, run in a fresh interpreter: ran / rebuild the "
@@ -232,7 +244,7 @@ def _cad_scripts(d: dict) -> list[list[str]]:
 
 # result name -> its rows, in the table's order
 ROWS = {"external": _external, "scans": _scans, "scenes": _scenes, "supershape_parts": _supershape_parts,
-        "captures": _captures, "designs": _designs, "cad_scripts": _cad_scripts, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
+        "captures": _captures, "designs": _designs, "thin_walls": _thin_walls, "cad_scripts": _cad_scripts, "conditions": _conditions, "cad_export": _cad_export, "speed": _speed,
         "cli_speed": _cli_speed,
         "table3_shipped": _table3_shipped, "table3": _table3, "regressor": _regressor,
         "regressor_speed": _regressor_speed}

@@ -22,7 +22,8 @@ nominal wall (the wall, not across the hollow); the fit's thickness at the same 
 the nearest point of the fitted surface (a probe farther than the nominal wall from the fit counts as a lost
 wall). ``wall kept``: share of the probes whose fitted thickness is within 25 % of the true one.
 
-Writes benchmarks/results/<name>.json and .md.
+Writes benchmarks/results/<name>.json and .md, and benchmarks/results/<name>.png: each part's true shape beside
+its uniform and six-view fits.
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import evaluate_row, fit_fields, fmt, run_fit, table  # noqa: E402
+from designs import picture  # noqa: E402
 from scans import filtered_hull, part_seed  # noqa: E402
 
 SETTINGS = ("uniform", "full_noisy")
@@ -154,9 +156,10 @@ def main() -> None:
     bad = [s for s in settings if s not in SETTINGS] + [p for p in names if p not in defs]
     if bad:
         ap.error(f"unknown setting(s) or part(s): {bad}")
-    rows = []
+    rows, parts, fits = [], [], {}
     for name in names:
         part = load_part(name, *defs[name])
+        parts.append(part)
         probes = wall_probes(part)
         folder = Path(args.out) / name
         folder.mkdir(parents=True, exist_ok=True)
@@ -173,6 +176,7 @@ def main() -> None:
             hull = evaluate_row(part["mesh"], filtered_hull(pts), score_iou=True, points=pts)
             row["hull"] = {k: hull[k] for k in ("cd", "iou")}
             rows.append(row)
+            fits[(name, setting)] = res.get("mesh")
             w = row["walls"]
             print(f"  {name:<8} {setting:<11} {row['status']:<6} prims {fmt(row.get('n_prims')):>3}  cd {fmt(row['cd'])}"
                   f"  IoU {fmt(row['iou'], '.3f')} (hull {fmt(hull['iou'], '.3f')})  wall {part['wall']:g} -> "
@@ -198,6 +202,7 @@ def main() -> None:
              fmt(s["wall_kept"], ".2f"), f"{s['walls_kept_90']} of {s['n']}", fmt(s["median_wall_error"], ".2f"),
              str(s["fallbacks"]), fmt(s["median_s"], ".1f")] for s in summary]
     print("\n" + table(header, body))
+    picture(parts, fits, result_path(args.name, ".png"))
     path = write_result(args.name, {"config": {**vars(args), "settings": settings, "parts": names,
                                                "points": N_POINTS, "probes": N_PROBES, "kept_within": KEPT_WITHIN},
                                     "summary": summary, "rows": rows})
@@ -211,7 +216,7 @@ def main() -> None:
         f"# thin_walls: sheet-metal and shell parts\n\n`python benchmarks/thin_walls.py`; {len(names)} parts, "
         f"{args.threads} threads; wall kept: share of {N_PROBES} probes on the true walls whose fitted thickness is "
         f"within {KEPT_WITHIN:.0%} of the true one.\n\n" + table(header, body, markdown=True) + "\n\n## parts\n\n"
-        + table(per, per_body, markdown=True) + "\n"))
+        + table(per, per_body, markdown=True) + f"\n\n![true parts and fits]({args.name}.png)\n"))
     print(f"wrote {path}")
 
 
