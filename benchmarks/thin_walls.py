@@ -22,8 +22,8 @@ nominal wall (the wall, not across the hollow); the fit's thickness at the same 
 the nearest point of the fitted surface (a probe farther than the nominal wall from the fit counts as a lost
 wall). ``wall kept``: share of the probes whose fitted thickness is within 25 % of the true one.
 
-Writes benchmarks/results/<name>.json and .md, and benchmarks/results/<name>.png: each part's true shape beside
-its uniform and six-view fits.
+Writes benchmarks/results/<name>.json and .md, and benchmarks/results/<name>.png: each part and its uniform and
+six-view fits cut in half across their longest extent (the cut face in orange: the wall's thickness).
 """
 from __future__ import annotations
 
@@ -37,7 +37,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO, mark_partial_if_subset, relative_paths, result_path, write_result  # noqa: E402
 from external import evaluate_row, fit_fields, fmt, run_fit, table  # noqa: E402
-from designs import picture  # noqa: E402
 from scans import filtered_hull, part_seed  # noqa: E402
 
 SETTINGS = ("uniform", "full_noisy")
@@ -136,6 +135,91 @@ def fitted_walls(probes: dict, mesh, wall: float) -> dict:
             "kept": float(np.mean(err <= KEPT_WITHIN * probes["t_true"]))}
 
 
+#: Colours of a section picture: the surface and the cut face.
+_SURFACE_RGB = np.array([0.25, 0.62, 0.25])
+_CUT_RGB = np.array([0.95, 0.55, 0.15])
+
+
+def _section(mesh, normal: np.ndarray, origin: np.ndarray):
+    """The half of a closed mesh on the ``normal`` side of the plane through ``origin`` (manifold3d's cut, capped),
+    and the colour of each face (the cap orange); None when the mesh is not a closed manifold."""
+    import trimesh
+
+    from csgfit.csg.evaluate import manifold_to_trimesh
+    from regpn.supershape import to_manifold
+
+    try:
+        solid = to_manifold(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    except ValueError:
+        return None
+    half = manifold_to_trimesh(solid.trim_by_plane(tuple(float(v) for v in normal), float(normal @ origin)))
+    if not isinstance(half, trimesh.Trimesh) or len(half.faces) == 0:
+        return None
+    on_cut = np.abs(half.triangles_center @ normal - normal @ origin) < 1e-6 * float(np.linalg.norm(mesh.extents))
+    return half, np.where(on_cut[:, None], _CUT_RGB, _SURFACE_RGB)
+
+
+def _cut_plane(mesh):
+    """The plane to cut a part across: through its oriented box's centre, normal to the box axis along which the
+    part is most nearly a prism (its cross-sections at a quarter, half and three quarters of that extent alike:
+    the arc of a shell, the ring of a tube, the L of a bent strap)."""
+    box = mesh.bounding_box_oriented.primitive
+    centre, axes, ext = box.transform[:3, 3], box.transform[:3, :3], np.asarray(box.extents)
+    best = None
+    for k in range(3):
+        n = axes[:, k]
+        areas = []
+        for f in (-0.25, 0.0, 0.25):
+            cut = _section(mesh, n, centre + f * ext[k] * n)
+            areas.append(0.0 if cut is None else float(cut[0].area_faces[(cut[1] == _CUT_RGB).all(1)].sum()))
+        spread = float(np.std(areas) / max(np.mean(areas), 1e-12))
+        if best is None or spread < best[0] - 1e-3:
+            best = (spread, n)
+    return best[1], centre
+
+
+def section_picture(parts: list[dict], fits: dict, settings: list[str], path: Path) -> None:
+    """Each part and its fits cut across their longest extent, seen obliquely from the cut side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import trimesh
+
+    from csgfit.report.render import shaded_image
+
+    titles = {"uniform": "fit: uniform + normals", "full_noisy": "fit: six noisy views"}
+    cols = ["", "true part (cut)"] + [titles[s] for s in settings]
+    fig, axes = plt.subplots(len(parts), len(cols), figsize=(2.4 * len(cols), 2.2 * len(parts)), dpi=100,
+                             squeeze=False, gridspec_kw={"width_ratios": [0.7] + [1] * (len(cols) - 1)})
+    for i, part in enumerate(parts):
+        true = part["mesh"]
+        normal, centre = _cut_plane(true)
+        # look at the cut face from 30 degrees off its normal (camera on the kept half's cut side)
+        side = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+        view = -normal * np.cos(np.radians(30)) + side / np.linalg.norm(side) * np.sin(np.radians(30))
+        azim, elev = np.degrees(np.arctan2(view[1], view[0])), np.degrees(np.arcsin(np.clip(view[2], -1, 1)))
+        axes[i, 0].set_axis_off()
+        axes[i, 0].text(1.0, 0.5, f"{part['name']}\n{part['what']}\nwall {part['wall']:g} mm",
+                        transform=axes[i, 0].transAxes, fontsize=7, ha="right", va="center")
+        lo, hi = true.bounds
+        meshes = [true] + [fits.get((part["name"], s)) for s in settings]
+        for j, mesh in enumerate(meshes, start=1):
+            ax = axes[i, j]
+            ax.set_axis_off()
+            if i == 0:
+                ax.set_title(cols[j], fontsize=9)
+            if mesh is None:
+                continue
+            m = mesh if isinstance(mesh, trimesh.Trimesh) else trimesh.load(mesh, force="mesh")
+            cut = _section(m, normal, centre)
+            if cut is not None:
+                ax.imshow(shaded_image(cut[0], azim=azim, elev=elev, lo=lo, hi=hi, size=240, face_rgb=cut[1]))
+    fig.subplots_adjust(left=0.01, right=0.99, top=0.96, bottom=0.01, wspace=0.02, hspace=0.05)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--settings", default=",".join(SETTINGS))
@@ -202,7 +286,7 @@ def main() -> None:
              fmt(s["wall_kept"], ".2f"), f"{s['walls_kept_90']} of {s['n']}", fmt(s["median_wall_error"], ".2f"),
              str(s["fallbacks"]), fmt(s["median_s"], ".1f")] for s in summary]
     print("\n" + table(header, body))
-    picture(parts, fits, result_path(args.name, ".png"))
+    section_picture(parts, fits, settings, result_path(args.name, ".png"))
     path = write_result(args.name, {"config": {**vars(args), "settings": settings, "parts": names,
                                                "points": N_POINTS, "probes": N_PROBES, "kept_within": KEPT_WITHIN},
                                     "summary": summary, "rows": rows})
@@ -216,7 +300,7 @@ def main() -> None:
         f"# thin_walls: sheet-metal and shell parts\n\n`python benchmarks/thin_walls.py`; {len(names)} parts, "
         f"{args.threads} threads; wall kept: share of {N_PROBES} probes on the true walls whose fitted thickness is "
         f"within {KEPT_WITHIN:.0%} of the true one.\n\n" + table(header, body, markdown=True) + "\n\n## parts\n\n"
-        + table(per, per_body, markdown=True) + f"\n\n![true parts and fits]({args.name}.png)\n"))
+        + table(per, per_body, markdown=True) + f"\n\n![true parts and fits, cut in half]({args.name}.png)\n"))
     print(f"wrote {path}")
 
 
