@@ -119,7 +119,7 @@ def fitted_walls(probes: dict, mesh, wall: float) -> dict:
     from csgfit.geometry import raycasting_scene
 
     if mesh is None or len(mesh.faces) == 0:
-        return {"median_fit": None, "median_error": None, "kept": 0.0}
+        return {"median_fit": None, "median_error": None, "lost": 1.0, "kept": 0.0}
     scene = raycasting_scene(mesh)
     q = scene.compute_closest_points(o3d.core.Tensor(probes["points"].astype(np.float32)))
     near = q["points"].numpy().astype(np.float64)
@@ -140,23 +140,28 @@ _SURFACE_RGB = np.array([0.25, 0.62, 0.25])
 _CUT_RGB = np.array([0.95, 0.55, 0.15])
 
 
-def _section(mesh, normal: np.ndarray, origin: np.ndarray):
-    """The half of a closed mesh on the ``normal`` side of the plane through ``origin`` (manifold3d's cut, capped),
-    and the colour of each face (the cap orange); None when the mesh is not a closed manifold."""
-    import trimesh
-
-    from csgfit.csg.evaluate import manifold_to_trimesh
+def _solid(mesh):
+    """The closed mesh as a ``manifold3d.Manifold``, or None when it is not a closed 2-manifold."""
     from regpn.supershape import to_manifold
 
     try:
-        solid = to_manifold(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+        return to_manifold(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     except ValueError:
         return None
+
+
+def _section(solid, normal: np.ndarray, origin: np.ndarray, size: float):
+    """The half of ``solid`` (:func:`_solid`) on the ``normal`` side of the plane through ``origin`` (manifold3d's
+    cut, capped) and which of its faces are the cap (``size``: the part's diagonal, for the on-plane test); None
+    when nothing is left."""
+    import trimesh
+
+    from csgfit.csg.evaluate import manifold_to_trimesh
+
     half = manifold_to_trimesh(solid.trim_by_plane(tuple(float(v) for v in normal), float(normal @ origin)))
     if not isinstance(half, trimesh.Trimesh) or len(half.faces) == 0:
         return None
-    on_cut = np.abs(half.triangles_center @ normal - normal @ origin) < 1e-6 * float(np.linalg.norm(mesh.extents))
-    return half, np.where(on_cut[:, None], _CUT_RGB, _SURFACE_RGB)
+    return half, np.abs(half.triangles_center @ normal - normal @ origin) < 1e-6 * size
 
 
 def _cut_plane(mesh):
@@ -165,13 +170,14 @@ def _cut_plane(mesh):
     the arc of a shell, the ring of a tube, the L of a bent strap)."""
     box = mesh.bounding_box_oriented.primitive
     centre, axes, ext = box.transform[:3, 3], box.transform[:3, :3], np.asarray(box.extents)
+    solid, size = _solid(mesh), float(np.linalg.norm(mesh.extents))
     best = None
     for k in range(3):
         n = axes[:, k]
         areas = []
         for f in (-0.25, 0.0, 0.25):
-            cut = _section(mesh, n, centre + f * ext[k] * n)
-            areas.append(0.0 if cut is None else float(cut[0].area_faces[(cut[1] == _CUT_RGB).all(1)].sum()))
+            cut = None if solid is None else _section(solid, n, centre + f * ext[k] * n, size)
+            areas.append(0.0 if cut is None else float(cut[0].area_faces[cut[1]].sum()))
         spread = float(np.std(areas) / max(np.mean(areas), 1e-12))
         if best is None or spread < best[0] - 1e-3:
             best = (spread, n)
@@ -212,9 +218,11 @@ def section_picture(parts: list[dict], fits: dict, settings: list[str], path: Pa
             if mesh is None:
                 continue
             m = mesh if isinstance(mesh, trimesh.Trimesh) else trimesh.load(mesh, force="mesh")
-            cut = _section(m, normal, centre)
+            solid = _solid(m)
+            cut = None if solid is None else _section(solid, normal, centre, float(np.linalg.norm(m.extents)))
             if cut is not None:
-                ax.imshow(shaded_image(cut[0], azim=azim, elev=elev, lo=lo, hi=hi, size=240, face_rgb=cut[1]))
+                rgb = np.where(cut[1][:, None], _CUT_RGB, _SURFACE_RGB)
+                ax.imshow(shaded_image(cut[0], azim=azim, elev=elev, lo=lo, hi=hi, size=240, face_rgb=rgb))
     fig.subplots_adjust(left=0.01, right=0.99, top=0.96, bottom=0.01, wspace=0.02, hspace=0.05)
     fig.savefig(path)
     plt.close(fig)

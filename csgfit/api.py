@@ -349,9 +349,14 @@ def _fit_and_assemble(chain, segmented, seed: int, progress, on_object=None, lab
     idx, support = on_object
     seg = segmented.segmentation
     res = run(Segmented(segmented.pre, without_support(seg, idx)))
-    info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
+    return ChainResult(_on_floor(res.output, _support_info(support, seg, idx), chain.output), res.timings)
+
+
+def _support_info(support, seg, idx) -> dict:
+    """``metrics["support_plane"]`` of a capture's object (``idx``: its indices into ``seg.points``) standing on
+    ``support`` (unit normal, offset): the plane and how many points were set aside with it."""
+    return {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
             "points_removed": int(len(seg.points) - len(idx))}
-    return ChainResult(_on_floor(res.output, info, chain.output), res.timings)
 
 
 def _on_floor(out, info, output):
@@ -639,8 +644,7 @@ def _completed_at_once(chain, head, capture, seed: int):
                                         on=None if support is None else idx)
         if _sane(done, out.segmentation.points):
             if support is not None:  # the completion stands on it (its bottom is the plane): no cut
-                info = {"normal": [float(v) for v in support[0]], "offset": float(support[1]),
-                        "points_removed": int(len(out.segmentation.points) - len(idx)), "cut": False}
+                info = {**_support_info(support, out.segmentation, idx), "cut": False}
                 done = replace(done, build=replace(done.build, metrics={**done.build.metrics, "support_plane": info}))
             return ChainResult(done, dict(head.timings)), (done, check, False, [])
     return None

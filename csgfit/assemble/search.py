@@ -3,8 +3,8 @@
 A solution is a left-deep sequence of ``(op, candidate)`` steps applied to the empty set: ``union`` with
 solids, ``difference`` with cavities, ``intersection`` with solids. The objective is the weighted label
 error of the samples plus ``penalty`` per primitive. Forward selection is a beam search (width
-``beam``); every step scores all candidates at once with two matrix-vector products on the
-(candidates x samples) inside matrix. Then a pruning pass removes steps and a reordering pass moves steps
+``beam``, and a side slot for the best move unlike those the beam kept: :data:`DIVERSE_SLOTS`); every step
+scores all candidates at once with two matrix-vector products on the (candidates x samples) inside matrix. Then a pruning pass removes steps and a reordering pass moves steps
 while the objective does not increase. The search runs separately on each connected component of the
 candidates' overlap graph (Friedrich et al.): candidates that share no sample cannot interact.
 """
