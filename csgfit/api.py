@@ -259,7 +259,7 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
         result = ChainResult(result.output, {**{k: v for k, v in head.timings.items() if k != "total"},
                                              **result.timings})
         result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
-        guarded = _guarded(chain, result.output, seed)
+        guarded = _guarded(chain, result.output, seed, again=not _completes(capture, head.output.segmentation))
         # what a retry would cost: this try's segmentation, fit, assembly and checks
         try_seconds = budget.now() - t_try + head.timings.get("segmentation", 0.0)
         completed = _completed(chain, result.output, guarded, capture, seed,
@@ -270,6 +270,22 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
             best = _best_of_seeds(chain, result.output, guarded, seed, progress, try_seconds,
                                   on_object=on_object is not None)
     return chain, result, best, notes
+
+
+def _completes(capture, seg) -> bool:
+    """Whether one of a capture's first two completions (:func:`_capture`; those :func:`_completed` tries) is
+    ``partial`` by its own measure (:func:`csgfit.assemble.completion.completion_verdict`: it explains 75 % of the
+    cloud within 1 % of the diagonal on average). A wild first tree of such a capture is not assembled again
+    without its free shapes: on the real captures that second assembly took 2-6 s and fell back to the hull every
+    time, and the completion replaced the hull."""
+    from .assemble.completion import MIN_EXPLAINED, completion_verdict
+
+    if capture is None or not capture[1]:
+        return False
+    P = np.asarray(seg.points)
+    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    return any(c.explained >= MIN_EXPLAINED and completion_verdict(c.explained, c.distance / diag) == "partial"
+               for c in capture[1][:2])
 
 
 def _captured(chain, head, seed: int, progress):
@@ -552,9 +568,10 @@ def _body_metrics(fits, tree) -> dict | None:
             "m": int(round(float(kept[0].shape[0]))) if kept and kept[0].shape is not None else None}
 
 
-def _guarded(chain, out, seed: int):
+def _guarded(chain, out, seed: int, again: bool = True):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
-    convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes, and
+    convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes
+    (``again=False``: not; :func:`_run_chain` says so for a capture that one completed primitive explains), and
     when that is no better the hull is returned as ``fallback: "convex_hull"`` with a
     :class:`~csgfit.exceptions.FitWarning` (the returned messages: the caller warns for the attempt it keeps).
     A tree with a free-form body that puts material where nothing was
@@ -596,7 +613,7 @@ def _guarded(chain, out, seed: int):
             return again, check2, True, []
     if not check.wild:
         return out, check, False, []
-    if out.fits and not budget.expired("the assembly again without the free clusters' shapes"):
+    if out.fits and again and not budget.expired("the assembly again without the free clusters' shapes"):
         again, check2 = reassembled(())
         if again is not None:
             return again, check2, True, []

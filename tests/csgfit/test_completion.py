@@ -2,6 +2,7 @@
 faces of a box are the box, the plane it stands on is taken away and closes its bottom."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,36 @@ def test_the_pipeline_returns_the_completed_can_as_partial(tmp_path):
     assert {k: saved[k] for k in ("kind", "assumptions", "verdict")} == \
         {k: m["completion"][k] for k in ("kind", "assumptions", "verdict")}
     assert saved["scan_to_fit"] == pytest.approx(m["completion"]["scan_to_fit"], rel=1e-8)
+
+
+@pytest.mark.parametrize("completes", [True, False])
+def test_a_wild_tree_of_a_completed_capture_is_not_assembled_again(monkeypatch, completes):
+    """A capture that its completed cylinder explains (verdict partial) but does not stand alone: its wild first tree
+    goes to the completion at once; the second assembly without the free shapes runs only where no completion
+    explains the capture (``completes=False``), and the completion is kept either way."""
+    from csgfit import api, fit_primitives, stages
+    from csgfit.csg.primitives import Primitive
+    from csgfit.csg.tree import CSGTree
+
+    cap = _capture(CAN, seed=3)
+    monkeypatch.setattr("csgfit.assemble.completion.stands_alone", lambda *a, **k: False)
+    if not completes:
+        monkeypatch.setattr(api, "_completes", lambda *a: False)
+    greedy, calls = stages.STAGES["assemble"]["greedy_labelled"], []
+
+    def wild(data, settings, *, seed, output):  # a ball three diagonals wide: a fit gone wild
+        calls.append(len(data.fits))
+        out = greedy.run(data, settings, seed=seed, output=output)
+        P = out.segmentation.points
+        lo, hi = P.min(0), P.max(0)
+        tree = CSGTree.leaf(Primitive.sphere(0.5 * (lo + hi), 3.0 * float(np.linalg.norm(hi - lo))))
+        return replace(out, build=replace(out.build, tree=tree, mesh=tree.to_trimesh()))
+
+    monkeypatch.setitem(stages.STAGES["assemble"], "greedy_labelled", stages.Stage(wild, greedy.settings))
+    fit = fit_primitives(cap.points, seed=0, threads=1)
+    assert len(calls) == (1 if completes else 2) and calls[0] > 0
+    m = fit.metrics
+    assert m["completion"]["kind"] == "cylinder" and m["verdict"] == "partial" and not m["fallback"]
 
 
 def test_a_closed_scan_is_never_completed():
