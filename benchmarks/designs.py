@@ -41,11 +41,13 @@ WHAT = {"100155": "bracket: plate with slots, two bossed bores", "119129": "roll
         "127460": "conical shell", "132907": "handle with grip ridges", "142473": "housing, recessed panel",
         "24013": "shaft with a lever and lugs", "30419": "knurled knob (many ridges)",
         "44323": "stepped sleeve, splined bore, end slots", "47683": "rod with a groove", "85195": "flanged half-shell"}
-#: The repeated features of the patterned parts: what, copies. Counted on the B-rep (OpenCASCADE): faces of one
-#: type and area repeated around one axis (100155: 8 half-cylinder slot ends = 4 slots; 132907: 12 planar flute
-#: faces on the grip, 12 cylindrical scallops on its end knob; 30419: 24 ridge cylinders; 44323: 20 x 3 planar
-#: tooth faces in the bore, 7 x 3 faces of the end notches).
-PATTERNS = {"100155": [("slots", 4)], "132907": [("grip flutes", 12), ("end-knob scallops", 12)],
+#: The repeated features of the patterned parts: what, copies. Counted on the B-rep (OpenCASCADE: faces of one type
+#: and area repeated around one axis) and checked on cross-sections of the mesh, since a B-rep face is not always
+#: a feature: 100155: 8 half-cylinder slot ends = 4 slots; 132907: 12 planar faces on the grip and 12 on its end
+#: knob are the two flanks of 6 ridges and of 6 lobes (sections perpendicular to its axis show a 6-lobed cog
+#: profile on both, a plain cylinder between them); 30419: 24 ridge cylinders; 44323: 20 x 3 planar tooth faces in
+#: the bore, 7 x 3 faces of the end notches (sections: 20 teeth, 7 notches).
+PATTERNS = {"100155": [("slots", 4)], "132907": [("grip ridges", 6), ("end-knob lobes", 6)],
             "30419": [("knurl ridges", 24)], "44323": [("bore teeth", 20), ("end notches", 7)]}
 
 
@@ -256,7 +258,7 @@ def main() -> None:
     md.write_text(relative_paths(
         f"# designs: Fusion 360 Gallery parts as scans\n\n`python benchmarks/designs.py`; {len(parts)} parts at a "
         f"{DIAG_MM:g} mm diagonal, {args.threads} threads; seconds are the subprocess's wall clock.\n\n"
-        + table(header, body, markdown=True) + f"\n\nRepeated features (counted on the B-rep): {truth}. Found: a "
+        + table(header, body, markdown=True) + f"\n\nRepeated features (counted on the B-rep, checked on cross-sections): {truth}. Found: a "
         "pattern node or a free-form body with that many copies or lobes.\n\n## parts\n\n"
         + table(per, per_body, markdown=True)
         + f"\n\n![true parts and fits]({png.name})\n"))
