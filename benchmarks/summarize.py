@@ -217,7 +217,7 @@ def _designs(d: dict) -> list[list[str]]:
              + " / ".join(labels[k] for k in shown) + ": CD_norm / IoU",
              ", ".join(f"{cd(by[k]['cd'])} / {f3(by[k]['iou'])}" for k in shown),
              "filtered convex hull " + ", ".join(f"{cd(by[k]['hull_cd'])} / {f3(by[k]['hull_iou'])}" for k in shown)]] + (
-        [[f"the same parts: repeated features (counted on their B-rep) found as a pattern or body of that count, "
+        [[f"the same parts: repeated features (counted on their B-rep, checked on cross-sections) found as a pattern or body of that count, "
           + " / ".join(labels[k] for k in shown),
           ", ".join(f"{by[k]['patterns_found']} of {by[k]['patterns_true']}" for k in shown), "-"]]
         if all("patterns_true" in by[k] for k in shown) else [])
