@@ -16,6 +16,7 @@ import numpy as np
 from regpn.threads import thread_limit
 
 from .exceptions import ConfigError, FitWarning, ParameterError
+from .geometry import diagonal
 
 __all__ = ["fit_primitives", "CSGFit", "local_origin"]
 
@@ -259,7 +260,8 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
         result = ChainResult(result.output, {**{k: v for k, v in head.timings.items() if k != "total"},
                                              **result.timings})
         result.timings["total"] = sum(v for k, v in result.timings.items() if k != "total")
-        guarded = _guarded(chain, result.output, seed, again=not _completes(capture, head.output.segmentation))
+        guarded = _guarded(chain, result.output, seed,
+                           reassemble=not _completes(capture, result.output.segmentation))
         # what a retry would cost: this try's segmentation, fit, assembly and checks
         try_seconds = budget.now() - t_try + head.timings.get("segmentation", 0.0)
         completed = _completed(chain, result.output, guarded, capture, seed,
@@ -272,20 +274,24 @@ def _run_chain(cfg, points, normals, seed: int, threads, progress):
     return chain, result, best, notes
 
 
-def _completes(capture, seg) -> bool:
-    """Whether one of a capture's first two completions (:func:`_capture`; those :func:`_completed` tries) is
-    ``partial`` by its own measure (:func:`csgfit.assemble.completion.completion_verdict`: it explains 75 % of the
-    cloud within 1 % of the diagonal on average). A wild first tree of such a capture is not assembled again
-    without its free shapes: on the real captures that second assembly took 2-6 s and fell back to the hull every
-    time, and the completion replaced the hull."""
-    from .assemble.completion import MIN_EXPLAINED, completion_verdict
+def _tried_completions(capture) -> list:
+    """The completions :func:`_completed` tries on a capture (:func:`_capture`): the first two that explain
+    :data:`~csgfit.assemble.completion.MIN_EXPLAINED` of its points; [] for any other cloud."""
+    from .assemble.completion import MIN_EXPLAINED
 
-    if capture is None or not capture[1]:
-        return False
-    P = np.asarray(seg.points)
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
-    return any(c.explained >= MIN_EXPLAINED and completion_verdict(c.explained, c.distance / diag) == "partial"
-               for c in capture[1][:2])
+    return [] if capture is None else [c for c in capture[1][:2] if c.explained >= MIN_EXPLAINED]
+
+
+def _completes(capture, seg) -> bool:
+    """Whether one of :func:`_tried_completions` is ``partial`` by its own measure
+    (:func:`csgfit.assemble.completion.completion_verdict` on ``seg``, the segmentation :func:`_completed` judges
+    it on: it explains 75 % of the cloud within 1 % of the diagonal on average). A wild first tree of such a capture
+    is not assembled again without its free shapes: on the real captures that second assembly took 2-6 s and fell
+    back to the hull every time, and the completion replaced the hull."""
+    from .assemble.completion import completion_verdict
+
+    diag = diagonal(seg.points)
+    return any(completion_verdict(c.explained, c.distance / diag) == "partial" for c in _tried_completions(capture))
 
 
 def _captured(chain, head, seed: int, progress):
@@ -323,7 +329,7 @@ def _from_camera(seg, obj) -> bool:
     if support is None or len(idx) < 10:
         return False
     P = seg.points
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     return -float(support[1]) > 0.0 and float(np.linalg.norm(P.mean(0))) >= diag
 
 
@@ -392,7 +398,7 @@ def _on_floor(out, info, output):
         return replace(out, build=replace(out.build, metrics={**m, "support_plane": info}))
     res = output.mesh_resolution
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     metrics = {**m, "n_prims": int(tree.n_primitives), "cd_scan": chamfer_to_scan(mesh, P) / diag,
                "support_plane": {**info, "cut": True}}
     return replace(out, build=replace(out.build, tree=tree, mesh=mesh, metrics=metrics))
@@ -568,10 +574,10 @@ def _body_metrics(fits, tree) -> dict | None:
             "m": int(round(float(kept[0].shape[0]))) if kept and kept[0].shape is not None else None}
 
 
-def _guarded(chain, out, seed: int, again: bool = True):
+def _guarded(chain, out, seed: int, reassemble: bool = True):
     """Never a wild result (:mod:`csgfit.assemble.guard`): a tree that explains the scan worse than its
     convex hull, or reaches far past the scan, is assembled again without the free clusters' supershapes
-    (``again=False``: not; :func:`_run_chain` says so for a capture that one completed primitive explains), and
+    (``reassemble=False``: not; :func:`_run_chain` says so for a capture that one completed primitive explains), and
     when that is no better the hull is returned as ``fallback: "convex_hull"`` with a
     :class:`~csgfit.exceptions.FitWarning` (the returned messages: the caller warns for the attempt it keeps).
     A tree with a free-form body that puts material where nothing was
@@ -613,12 +619,12 @@ def _guarded(chain, out, seed: int, again: bool = True):
             return again, check2, True, []
     if not check.wild:
         return out, check, False, []
-    if out.fits and again and not budget.expired("the assembly again without the free clusters' shapes"):
+    if out.fits and reassemble and not budget.expired("the assembly again without the free clusters' shapes"):
         again, check2 = reassembled(())
         if again is not None:
             return again, check2, True, []
     res = chain.output.mesh_resolution
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     tree = hull_tree(P)
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     metrics = {**out.build.metrics, "fallback": "convex_hull", "n_prims": tree.n_primitives,
@@ -671,7 +677,7 @@ def _sane(done, points) -> bool:
     """A completed primitive is at most twice the cloud's size (the guard's hull test does not apply: the
     completed back is far from every scanned point by design)."""
     P = np.asarray(points)
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     return float(np.linalg.norm(np.subtract(*done.build.mesh.bounds))) <= 2.0 * diag
 
 
@@ -691,7 +697,7 @@ def _completion_tried(cand, out, output, seed: int, hull_cd, replaced: str, on=N
     tree = cand.tree()
     mesh = mesh_of(tree, n_theta=int(res[0]), n_phi=int(res[1]))
     check = check_fit(P, mesh, seed=seed, hull_cd=hull_cd, normals=N, spacing=out.pre.spacing)
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     info = {"kind": cand.kind, "explained": round(cand.explained, 4), "tolerance": cand.tol,
             "assumptions": list(cand.assumptions), "replaced": replaced,
             "scan_to_fit": cand.distance / diag, "verdict": completion_verdict(cand.explained, cand.distance / diag)}
@@ -707,13 +713,11 @@ def _completed(chain, out, guarded, capture, seed: int, obj):
     ``metrics["completion"]``; judged on the scan's side only (scan -> surface), since the completed back is
     assumed, not measured. Both are judged on the object (``obj``: the capture's object points, the floor and a
     neighbour's remnant left out). Returns what :func:`_guarded` returns, or None to keep the tree."""
-    from .assemble.completion import MIN_EXPLAINED
     from .geometry import surface_distance
 
     tree_out, check = guarded[0], guarded[1]
     if capture is None or check is None:
         return None
-    cands = capture[1]
     output = chain.output
     P = out.segmentation.points
     kept = _verdict_of(tree_out, check, output)
@@ -723,9 +727,7 @@ def _completed(chain, out, guarded, capture, seed: int, obj):
 
     tree_d = near(tree_out.build.mesh)
     best = None
-    for cand in cands[:2]:
-        if cand.explained < MIN_EXPLAINED:
-            continue
+    for cand in _tried_completions(capture):
         done, c2 = _completion_tried(cand, out, output, seed, check.hull_cd, kept)
         d = near(done.build.mesh)
         # a fitted tree is replaced only by a completion nearer the scan; the hull stand-in (near the scan by

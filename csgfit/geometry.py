@@ -12,7 +12,7 @@ import numpy as np
 
 __all__ = ["orthonormal_basis", "frame_from_axis", "frame_from_two", "rotation_to_axis", "smallest_eigvec",
            "axis_from_normals", "circle_fit", "sphere_fit", "sample_surface", "raycasting_scene",
-           "surface_distance", "content_key", "memo_on_mesh", "kdtree"]
+           "surface_distance", "content_key", "memo_on_mesh", "kdtree", "diagonal"]
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -125,6 +125,13 @@ def sphere_fit(points: np.ndarray):
     if not (np.isfinite(r2) and r2 > 0):
         return None
     return c, float(np.sqrt(r2))
+
+
+def diagonal(points) -> float:
+    """Length of the points' bounding-box diagonal; 1.0 where it is 0 (one point, or all in one place), so that it
+    can divide. Shapes: points (N, 3) with N >= 1 -> float"""
+    P = np.asarray(points)
+    return float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
 
 
 # ------------------------------------------------------------------------------------------------ meshes

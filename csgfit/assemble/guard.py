@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import diagonal
+
 __all__ = ["FitCheck", "check_fit", "verdict", "poor_reasons", "WORSE_THAN_HULL_FLOOR", "WORSE_THAN_HULL_RATIO", "MAX_REACH_FRAC", "MAX_EXTRA_FRAC",
            "GOOD_COVERAGE", "GOOD_SCAN_DISTANCE", "GOOD_EXTRA", "UNSUPPORTED_FRAC",
            "PARTIAL_SEEN"]
@@ -117,7 +119,7 @@ def check_fit(points, mesh, *, seed: int = 0, hull_cd: float | None = None, norm
     from .build import chamfer_to_scan, scan_distances
 
     P = np.asarray(points, dtype=np.float64)
-    diag = float(np.linalg.norm(P.max(0) - P.min(0))) or 1.0
+    diag = diagonal(P)
     if hull_cd is None:
         hull_cd = chamfer_to_scan(trimesh.convex.convex_hull(P), P, seed=seed, seen=normals) / diag
     limit = max(GOOD_EXTRA, 2.0 * float(spacing or 0.0) / diag)
